@@ -1,0 +1,48 @@
+"""Shared test fixtures.
+
+``../shared`` (beside the checkout) holds reference data that a user's clone does not have.
+Tests that need it skip with the reason, except under CI (``CI=true``), where a missing
+path is a failure.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DIR = Path(os.environ.get("FVITGRASP_SHARED_DIR", REPO_ROOT.parent / "shared"))
+
+
+def _require(path: Path) -> Path:
+    if path.exists():
+        return path
+    reason = f"reference data not found at {path} (set FVITGRASP_SHARED_DIR)"
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(reason + "; under CI=true it must exist")
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    return _require(SHARED_DIR)
+
+
+@pytest.fixture(scope="session")
+def cornell_sample_dir() -> Path:
+    return _require(SHARED_DIR / "cornell_sample")
+
+
+@pytest.fixture(scope="session")
+def litv2_reference_dir() -> Path:
+    return _require(SHARED_DIR / "litv2_reference")
+
+
+@pytest.fixture(scope="session")
+def drake_models_dir() -> Path:
+    """The local ``drake_models`` copy; also exported as FVITGRASP_DRAKE_MODELS."""
+    path = _require(SHARED_DIR / "drake_models")
+    os.environ.setdefault("FVITGRASP_DRAKE_MODELS", str(path))
+    return path
