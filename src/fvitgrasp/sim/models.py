@@ -1,0 +1,147 @@
+"""Where the robot, gripper, bin and YCB object models come from.
+
+Every model is named by a ``package://drake_models/...`` URL, exactly as Drake resolves it.
+On a user's machine Drake downloads the ``drake_models`` package by itself the first time it is
+needed (it is a *remote* package in Drake's default package map). Machines without that
+download (CI, air-gapped workstations) point the environment variable
+:data:`DRAKE_MODELS_ENV` at a local copy of the package; :func:`configure_package_map` then
+replaces the remote entry by that folder (``Remove`` then ``Add``: ``Add`` alone refuses while
+the remote entry exists) and checks that every file this project loads is there, so a missing
+or incomplete folder fails with the path it looked for instead of a parser error deep inside
+Drake.
+
+pydrake is imported inside the functions only (``fvitgrasp.sim`` must stay importable without it).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+DRAKE_MODELS_ENV = "FVITGRASP_DRAKE_MODELS"
+"""Environment variable: a local folder that replaces Drake's remote ``drake_models`` package."""
+
+PACKAGE = "drake_models"
+
+IIWA7_URL = "package://drake_models/iiwa_description/sdf/iiwa7_with_box_collision.sdf"
+WSG_URL = "package://drake_models/wsg_50_description/sdf/schunk_wsg_50_with_tip.sdf"
+WSG_WELDED_URL = "package://drake_models/wsg_50_description/sdf/schunk_wsg_50_welded_fingers.sdf"
+BIN_URL = "package://drake_models/manipulation_station/bin2.sdf"
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """One graspable object of the catalogue.
+
+    ``body`` is the name of its single link (the free body whose pose the episode tracks);
+    ``half_extent`` is half the longest side of its collision shape in metres, used to keep
+    random drops inside the bin.
+    """
+
+    name: str
+    url: str
+    body: str
+    half_extent: float
+
+
+def _ycb(name: str, body: str, half_extent: float) -> ObjectModel:
+    return ObjectModel(name, f"package://drake_models/ycb/{name}.sdf", body, half_extent)
+
+
+OBJECTS: dict[str, ObjectModel] = {
+    o.name: o
+    for o in (
+        _ycb("003_cracker_box", "base_link_cracker", 0.104),
+        _ycb("004_sugar_box", "base_link_sugar", 0.086),
+        _ycb("005_tomato_soup_can", "base_link_soup", 0.051),
+        _ycb("006_mustard_bottle", "base_link_mustard", 0.096),
+        _ycb("009_gelatin_box", "base_link_gelatin", 0.042),
+        _ycb("010_potted_meat_can", "base_link_meat", 0.048),
+    )
+}
+"""The six YCB objects of Drake's ``drake_models/ycb`` package, by name."""
+
+
+def object_names() -> list[str]:
+    """Names of all known objects, sorted."""
+    return sorted(OBJECTS)
+
+
+def get_object(name: str) -> ObjectModel:
+    """The catalogue entry for ``name``; an unknown name raises ``ValueError`` listing the known ones."""
+    try:
+        return OBJECTS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown object {name!r}; known objects: {', '.join(object_names())}"
+        ) from None
+
+
+def _relative(url: str) -> str:
+    prefix = f"package://{PACKAGE}/"
+    if not url.startswith(prefix):
+        raise ValueError(f"model URL {url!r} is not inside package://{PACKAGE}/")
+    return url[len(prefix):]
+
+
+def required_files(object_name: str | None = None) -> list[str]:
+    """Files (relative to the package folder) the station loads, for one object or all of them."""
+    urls = [IIWA7_URL, WSG_URL, WSG_WELDED_URL, BIN_URL]
+    objects = [get_object(object_name)] if object_name else list(OBJECTS.values())
+    urls += [o.url for o in objects]
+    files = ["package.xml"] + [_relative(u) for u in urls]
+    return files
+
+
+def check_models_folder(folder: str | os.PathLike, object_name: str | None = None) -> Path:
+    """Check that ``folder`` holds every model file the station loads.
+
+    Raises ``FileNotFoundError`` naming the first file that is missing (and the environment
+    variable that pointed there), so a wrong or incomplete copy is obvious. Mesh files
+    referenced *inside* the SDFs are checked by Drake itself when parsing.
+    """
+    root = Path(folder).expanduser()
+    if not root.is_dir():
+        raise FileNotFoundError(
+            f"{DRAKE_MODELS_ENV}={folder!s}: folder not found (looked for {root / 'package.xml'})"
+        )
+    for rel in required_files(object_name):
+        path = root / rel
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{DRAKE_MODELS_ENV}={folder!s} is incomplete: model file not found: {path}"
+            )
+    return root
+
+
+def local_models_folder() -> Path | None:
+    """The folder named by :data:`DRAKE_MODELS_ENV`, or ``None`` when it is unset or empty."""
+    value = os.environ.get(DRAKE_MODELS_ENV, "").strip()
+    return Path(value) if value else None
+
+
+def configure_package_map(package_map, object_name: str | None = None):
+    """Point ``package_map``'s ``drake_models`` entry at the local folder, when one is set.
+
+    ``package_map`` is a ``pydrake.multibody.parsing.PackageMap`` (e.g. ``parser.package_map()``).
+    Without the environment variable the map is left as Drake made it (remote download).
+    Returns the map.
+    """
+    folder = local_models_folder()
+    if folder is None:
+        return package_map
+    root = check_models_folder(folder, object_name)
+    if package_map.Contains(PACKAGE):
+        package_map.Remove(PACKAGE)
+    package_map.Add(PACKAGE, str(root.resolve()))
+    return package_map
+
+
+def make_parser(plant, object_name: str | None = None):
+    """A ``pydrake`` ``Parser`` for ``plant`` whose package map knows the local models folder."""
+    from pydrake.multibody.parsing import Parser
+
+    parser = Parser(plant)
+    configure_package_map(parser.package_map(), object_name)
+    return parser

@@ -1,0 +1,288 @@
+"""The scenario: everything that defines one simulated bin-picking setup, as typed dataclasses.
+
+A :class:`Scenario` names the object, the seed of its random drop, the bins, the cameras
+(pose by look-at, 640x480 pinhole intrinsics), the gripper command settings, the timings of
+the pick-and-place and the simulation time step. It reads and writes YAML
+(:meth:`Scenario.from_yaml`, :meth:`Scenario.to_yaml`); unknown or missing keys fail with
+the file and the key path (``cameras[1].fov_y_deg``), the expected and the found.
+
+Builders in :mod:`fvitgrasp.sim.station` are pure functions of a scenario. Poses are given
+in the world frame W (z up, robot base at the origin): a bin's frame B is its bottom centre
+(Drake's ``bin2.sdf`` convention), a camera's frame C is Drake's (x right, y down, z forward).
+This module needs only numpy and pyyaml.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from fvitgrasp.sim.models import get_object
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dict that does not match the dataclasses (names the key path)."""
+
+
+@dataclass
+class Pose:
+    """A rigid pose: translation ``xyz`` (m) and roll-pitch-yaw ``rpy_deg`` (degrees, Drake's
+    ``RollPitchYaw`` convention, i.e. R = Rz(yaw) Ry(pitch) Rx(roll))."""
+
+    xyz: list[float]
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def matrix(self) -> np.ndarray:
+        """The pose as a 4x4 homogeneous matrix."""
+        r, p, y = np.deg2rad(np.asarray(self.rpy_deg, dtype=float))
+        cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+        Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        X = np.eye(4)
+        X[:3, :3] = Rz @ Ry @ Rx
+        X[:3, 3] = np.asarray(self.xyz, dtype=float)
+        return X
+
+
+@dataclass
+class BinSpec:
+    """One bin (Drake's ``manipulation_station/bin2.sdf``) placed at ``pose`` (X_WB, B = bottom
+    centre). ``inner_size`` is the free interior (x, y, z) of that model in its own frame and
+    ``floor_height`` the top of its floor above B; perception crops and success checks use them."""
+
+    name: str
+    pose: Pose
+    inner_size: list[float] = field(default_factory=lambda: [0.39, 0.53, 0.21])
+    floor_height: float = 0.015
+
+    def X_WB(self) -> np.ndarray:
+        return self.pose.matrix()
+
+
+@dataclass
+class CameraSpec:
+    """An RGB-D camera looking from ``position`` at ``target`` (world frame), 640x480 by default.
+
+    ``fov_y_deg`` is the vertical field of view; focal lengths follow from it (square pixels,
+    principal point at the image centre). ``depth_range`` is the valid depth interval (m).
+    ``bin`` names the bin this camera watches (empty for a picture-only camera).
+    """
+
+    name: str
+    position: list[float]
+    target: list[float]
+    bin: str = ""
+    width: int = 640
+    height: int = 480
+    fov_y_deg: float = 45.0
+    depth_range: list[float] = field(default_factory=lambda: [0.1, 2.0])
+
+    def X_WC(self) -> np.ndarray:
+        """Camera pose in world, Drake camera frame: z along the view ray, x right, y down."""
+        p = np.asarray(self.position, dtype=float)
+        z = np.asarray(self.target, dtype=float) - p
+        z /= np.linalg.norm(z)
+        up = np.array([0.0, 0.0, 1.0])
+        x = np.cross(z, up)
+        if np.linalg.norm(x) < 1e-6:  # looking straight down: pick world x as image "up"
+            x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        X = np.eye(4)
+        X[:3, :3] = np.column_stack([x, y, z])
+        X[:3, 3] = p
+        return X
+
+    def focal_length(self) -> float:
+        return 0.5 * self.height / np.tan(0.5 * np.deg2rad(self.fov_y_deg))
+
+
+@dataclass
+class DropSpec:
+    """Random drop of the object above the first bin: uniform random rotation, centre within
+    ``xy_range`` (m, +-) of the bin centre and ``height`` above its floor, then ``settle_time``
+    seconds of simulation so it comes to rest."""
+
+    height: float = 0.15
+    xy_range: float = 0.06
+    settle_time: float = 1.5
+
+
+@dataclass
+class GripperSettings:
+    """WSG 50 command settings: open width (m, max 0.107), force limit (N) of the position
+    controller, and how far (m) the pre-grasp pose backs off along the approach axis."""
+
+    name: str = "wsg_50"
+    open_width: float = 0.107
+    force_limit: float = 40.0
+    pregrasp_distance: float = 0.10
+
+
+@dataclass
+class Timings:
+    """Durations (s, simulated) of the scheduled motion and the speed limit of the plan."""
+
+    close_time: float = 0.6
+    open_time: float = 0.5
+    lift_height: float = 0.25
+    place_clearance: float = 0.03
+    max_joint_speed_fraction: float = 0.5
+    min_segment_time: float = 0.6
+    final_settle_time: float = 1.0
+
+
+@dataclass
+class Scenario:
+    """One bin-picking setup. ``object`` and ``seed`` are required; the rest has defaults."""
+
+    object: str
+    seed: int
+    time_step: float = 0.001
+    contact_model: str = "point"
+    discrete_contact_approximation: str = "sap"
+    iiwa_home: list[float] = field(default_factory=lambda: [0.0, -0.3, 0.0, -1.9, 0.0, 1.2, 0.0])
+    bins: list[BinSpec] = field(default_factory=lambda: [
+        BinSpec("bin1", Pose([0.58, 0.0, 0.0], [0.0, 0.0, 0.0])),
+        BinSpec("bin2", Pose([0.0, -0.58, 0.0], [0.0, 0.0, -90.0])),
+    ])
+    cameras: list[CameraSpec] = field(default_factory=lambda: [
+        CameraSpec("camera1", [0.9, 0.0, 0.85], [0.58, 0.0, 0.03], bin="bin1", fov_y_deg=42.0),
+        CameraSpec("camera2", [0.0, -0.9, 0.85], [0.0, -0.58, 0.03], bin="bin2", fov_y_deg=42.0),
+    ])
+    picture_camera: CameraSpec | None = field(default_factory=lambda: CameraSpec(
+        "picture", [1.55, -1.55, 1.45], [0.28, -0.28, 0.3], fov_y_deg=40.0))
+    drop: DropSpec = field(default_factory=DropSpec)
+    gripper: GripperSettings = field(default_factory=GripperSettings)
+    timings: Timings = field(default_factory=Timings)
+
+    def __post_init__(self) -> None:
+        get_object(self.object)  # unknown names list the known ones
+        if self.time_step <= 0:
+            raise ScenarioError(f"time_step must be > 0, found {self.time_step}")
+        if len(self.iiwa_home) != 7:
+            raise ScenarioError(f"iiwa_home needs 7 joint angles, found {len(self.iiwa_home)}")
+        if len(self.bins) != 2:
+            raise ScenarioError(f"bins: expected 2 bins (source, target), found {len(self.bins)}")
+        names = {b.name for b in self.bins}
+        for cam in self.cameras:
+            if cam.bin and cam.bin not in names:
+                raise ScenarioError(
+                    f"cameras: camera {cam.name!r} watches unknown bin {cam.bin!r}; bins: {sorted(names)}"
+                )
+
+    def bin(self, name: str) -> BinSpec:
+        for b in self.bins:
+            if b.name == name:
+                return b
+        raise KeyError(f"no bin {name!r}; bins: {[b.name for b in self.bins]}")
+
+    def camera_for_bin(self, bin_name: str) -> CameraSpec:
+        for cam in self.cameras:
+            if cam.bin == bin_name:
+                return cam
+        raise KeyError(f"no camera watches bin {bin_name!r}")
+
+    # ---------------------------------------------------------------- YAML
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "scenario") -> "Scenario":
+        """Build from a plain dict; errors name ``source`` and the key path."""
+        return _from_plain(cls, data, source)
+
+    def to_yaml(self, path: str | os.PathLike | None = None) -> str:
+        """The scenario as YAML text; written atomically to ``path`` when given."""
+        text = yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None)
+        if path is not None:
+            _atomic_write_text(Path(path), text)
+        return text
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike) -> "Scenario":
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"scenario file not found: {path}")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+        return cls.from_dict(data, source=str(path))
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _from_plain(tp, value, where: str):
+    """Convert a plain YAML value to type ``tp`` (dataclass, list[...], Optional, scalars)."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _from_plain(args[0], value, where)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: expected a mapping for {tp.__name__}, found {type(value).__name__}")
+        hints = typing.get_type_hints(tp)
+        fields = {f.name: f for f in dataclasses.fields(tp)}
+        unknown = sorted(set(value) - set(fields))
+        if unknown:
+            raise ScenarioError(
+                f"{where}: unknown key {unknown[0]!r} for {tp.__name__}; expected one of {sorted(fields)}"
+            )
+        kwargs = {}
+        for name, f in fields.items():
+            if name in value:
+                kwargs[name] = _from_plain(hints[name], value[name], f"{where}.{name}")
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ScenarioError(f"{where}: missing required key {name!r} for {tp.__name__}")
+        try:
+            return tp(**kwargs)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ScenarioError(f"{where}: expected a list, found {type(value).__name__} {value!r}")
+        return [_from_plain(item, v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{where}: expected a number, found {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where}: expected an integer, found {value!r}")
+        return int(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: expected a string, found {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: expected true/false, found {value!r}")
+        return value
+    raise ScenarioError(f"{where}: unsupported type {_type_name(tp)}")
