@@ -81,12 +81,13 @@ def _plant_config(scenario: Scenario):
 
 
 def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
-              with_robot: bool = True) -> SceneHandles:
+              with_robot: bool = True, with_object: bool = True) -> SceneHandles:
     """Add plant + scene graph with robot, gripper, bins and the object to ``builder``.
 
     The plant is finalized. The object is a free body whose *default* pose is ``X_WO``
     (4x4, pose of its body frame in world) when given, so every new context starts there.
-    ``with_robot=False`` leaves out the iiwa and the WSG (used for the cheap settling drop).
+    ``with_robot=False`` leaves out the iiwa and the WSG (used for the cheap settling drop);
+    ``with_object=False`` leaves out the object (the motion planner's collision scene).
     """
     from pydrake.math import RigidTransform
     from pydrake.multibody.plant import AddMultibodyPlant
@@ -112,10 +113,12 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         plant.WeldFrames(world, plant.GetFrameByName("bin_base", bin_instance), _rigid(spec.X_WB()))
         bins[spec.name] = bin_instance
 
-    (object_instance,) = parser.AddModels(url=obj.url)
-    body = plant.GetBodyByName(obj.body, object_instance)
+    object_instance = body = None
+    if with_object:
+        (object_instance,) = parser.AddModels(url=obj.url)
+        body = plant.GetBodyByName(obj.body, object_instance)
     plant.Finalize()
-    if X_WO is not None:
+    if X_WO is not None and body is not None:
         plant.SetDefaultFloatingBaseBodyPose(body, _rigid(X_WO))
     if with_robot:
         plant.SetDefaultPositions(iiwa, np.asarray(scenario.iiwa_home, dtype=float))

@@ -1,0 +1,301 @@
+"""Motion planning for one pick-and-place: keyframes by inverse kinematics, joined in joint space.
+
+Given a grasp pose X_WG (gripper frame G = WSG ``body``, approach +y_G) the planner solves
+Drake's ``InverseKinematics`` for the keyframes
+
+    pre-grasp (backed off along -y_G) -> grasp -> lift -> pre-place -> place -> retreat
+
+with joint limits, a position and an orientation constraint on G, a minimum distance to the
+bins (a smaller one where the open fingers must reach into the bin) and a cost that keeps the
+arm near the previous keyframe. The place pose is the grasp pose carried by the rigid map that
+takes the source bin onto the target bin (the layout puts both at the same distance from the
+robot base), raised by a clearance, so the object is set down as it was picked up.
+
+Consecutive keyframes are joined by straight joint-space segments with zero velocity at each
+keyframe (cubic Hermite, so every segment stays on its straight line and can be checked for
+collisions by sampling it). The WSG opening follows a piecewise-linear schedule: open until
+the grasp keyframe, closed while carrying, open again at the place keyframe.
+
+Every failure returns a :class:`Plan` with ``success=False`` and a ``reason``; nothing raises.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fvitgrasp.sim.scenario import Scenario
+
+KEYFRAMES = ("pregrasp", "grasp", "lift", "preplace", "place", "retreat")
+
+
+@dataclass
+class Plan:
+    """The result of planning one pick-and-place (or why there is none)."""
+
+    success: bool
+    reason: str = ""
+    q_traj: object | None = None          # PiecewisePolynomial, 7 iiwa joint positions
+    wsg_traj: object | None = None        # PiecewisePolynomial, WSG opening (m)
+    keyframes: dict = field(default_factory=dict)   # name -> (7,) joint angles
+    poses: dict = field(default_factory=dict)       # name -> X_WG (4,4)
+    times: dict = field(default_factory=dict)       # name -> sim time of arrival (s)
+    t_end: float = 0.0
+    n_ik_solves: int = 0
+
+
+def _translate(X: np.ndarray, d_W) -> np.ndarray:
+    Y = X.copy()
+    Y[:3, 3] += np.asarray(d_W, dtype=float)
+    return Y
+
+
+def _rot_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    X = np.eye(4)
+    X[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    return X
+
+
+def exclude_robot_self_collisions(plant, scene_graph, model_instances) -> None:
+    """Filter collisions among the robot's own geometries (arm links and gripper).
+
+    The iiwa's box collision shapes of links 5 and 7 sit within a centimetre of each other
+    in ordinary poses, which would make every distance constraint against the *bins*
+    meaningless; self-collision is left to the joint limits.
+    """
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+    ids = []
+    for instance in model_instances:
+        for body_index in plant.GetBodyIndices(instance):
+            ids += plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
+
+
+class MotionPlanner:
+    """Keyframe IK and trajectory assembly on a collision scene of robot + bins (no object).
+
+    Build once per scenario (a few hundred ms) and reuse for every grasp candidate.
+    """
+
+    def __init__(self, scenario: Scenario):
+        from pydrake.systems.framework import DiagramBuilder
+
+        from fvitgrasp.sim.station import add_scene
+
+        self.scenario = scenario
+        builder = DiagramBuilder()
+        self.handles = add_scene(builder, scenario, with_robot=True, with_object=False)
+        self.diagram = builder.Build()
+        plant = self.plant = self.handles.plant
+        exclude_robot_self_collisions(plant, self.handles.scene_graph,
+                                      [self.handles.iiwa, self.handles.wsg])
+        self.context = self.diagram.CreateDefaultContext()
+        self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
+        self.G = plant.GetFrameByName("body", self.handles.wsg)
+        iiwa_joints = [plant.GetJointByName(f"iiwa_joint_{i}", self.handles.iiwa) for i in range(1, 8)]
+        self.iiwa_q_index = np.array([j.position_start() for j in iiwa_joints])
+        self.iiwa_v_index = np.array([j.velocity_start() for j in iiwa_joints])
+        wsg_joints = [plant.GetJointByName(n, self.handles.wsg)
+                      for n in ("left_finger_sliding_joint", "right_finger_sliding_joint")]
+        self.wsg_q_index = np.array([j.position_start() for j in wsg_joints])
+        self.q_lower = plant.GetPositionLowerLimits()[self.iiwa_q_index]
+        self.q_upper = plant.GetPositionUpperLimits()[self.iiwa_q_index]
+        self.v_max = plant.GetVelocityUpperLimits()[self.iiwa_v_index]
+        self.open_width = scenario.gripper.open_width
+        self.n_ik = 0
+
+    # ------------------------------------------------------------------ helpers
+    def full_q(self, q7: np.ndarray, width: float | None = None) -> np.ndarray:
+        """Plant positions (iiwa + fingers) for iiwa angles ``q7`` and WSG opening ``width``."""
+        width = self.open_width if width is None else width
+        q = np.zeros(self.plant.num_positions())
+        q[self.iiwa_q_index] = q7
+        q[self.wsg_q_index] = [-width / 2, width / 2]
+        return q
+
+    def X_WG(self, q7: np.ndarray) -> np.ndarray:
+        """Forward kinematics: pose of the gripper frame for iiwa angles ``q7``."""
+        self.plant.SetPositions(self.plant_context, self.full_q(q7))
+        return self.G.CalcPoseInWorld(self.plant_context).GetAsMatrix4()
+
+    def min_distance(self, q7: np.ndarray, width: float | None = None, max_distance: float = 0.05) -> float:
+        """Smallest signed distance between robot/gripper geometry and anything else
+        (bins, other links), capped at ``max_distance``."""
+        self.plant.SetPositions(self.plant_context, self.full_q(q7, width))
+        sg = self.handles.scene_graph
+        query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(self.context))
+        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        return min((p.distance for p in pairs), default=max_distance)
+
+    def segment_clear(self, qa: np.ndarray, qb: np.ndarray, margin: float, width: float | None = None,
+                      step: float = 0.05) -> bool:
+        """Whether the straight joint-space segment qa -> qb keeps ``margin`` from collisions
+        (sampled every ``step`` rad of the largest joint motion, end points excluded)."""
+        n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
+        for s in np.linspace(0, 1, n + 1)[1:-1]:
+            if self.min_distance(qa + s * (qb - qa), width, max_distance=margin + 0.01) < margin:
+                return False
+        return True
+
+    # ------------------------------------------------------------------ IK
+    def solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, *, pos_tol: float = 0.002,
+                 theta_tol: float = np.deg2rad(2.0), min_distance: float | None = 0.01,
+                 width: float | None = None) -> np.ndarray | None:
+        """iiwa angles putting G at ``X_WG_target`` (within the tolerances) near ``q_seed``,
+        or ``None`` when the solver finds none."""
+        from pydrake.math import RotationMatrix
+        from pydrake.multibody.inverse_kinematics import InverseKinematics
+        from pydrake.solvers import Solve
+
+        self.n_ik += 1
+        width = self.open_width if width is None else width
+        self.plant.SetPositions(self.plant_context, self.full_q(q_seed, width))
+        ik = InverseKinematics(self.plant, self.plant_context, with_joint_limits=True)
+        q = ik.q()
+        p = np.asarray(X_WG_target[:3, 3], dtype=float)
+        ik.AddPositionConstraint(self.G, np.zeros(3), self.plant.world_frame(), p - pos_tol, p + pos_tol)
+        ik.AddOrientationConstraint(self.plant.world_frame(), RotationMatrix(X_WG_target[:3, :3]),
+                                    self.G, RotationMatrix(), theta_tol)
+        if min_distance is not None:
+            ik.AddMinimumDistanceLowerBoundConstraint(min_distance, 0.02)
+        prog = ik.get_mutable_prog()
+        finger = np.array([-width / 2, width / 2])
+        prog.AddBoundingBoxConstraint(finger, finger, q[self.wsg_q_index])
+        q_seed_full = self.full_q(q_seed, width)
+        prog.AddQuadraticErrorCost(np.eye(len(self.iiwa_q_index)), q_seed, q[self.iiwa_q_index])
+        prog.SetInitialGuess(q, q_seed_full)
+        result = Solve(prog)
+        if not result.is_success():
+            return None
+        return np.asarray(result.GetSolution(q))[self.iiwa_q_index]
+
+    # ------------------------------------------------------------------ the plan
+    def place_map(self, source_bin: str, target_bin: str) -> np.ndarray:
+        """X_W(W'): the rigid map that carries the source bin onto the target bin."""
+        X_WB1 = self.scenario.bin(source_bin).X_WB()
+        X_WB2 = self.scenario.bin(target_bin).X_WB()
+        return X_WB2 @ np.linalg.inv(X_WB1)
+
+    def segment_time(self, qa: np.ndarray, qb: np.ndarray, min_time: float) -> float:
+        """Duration of a cubic segment qa -> qb whose peak speed (1.5 x mean) stays within a
+        fraction of each joint's velocity limit."""
+        frac = self.scenario.timings.max_joint_speed_fraction
+        return float(max(min_time, np.max(1.5 * np.abs(qb - qa) / (frac * self.v_max))))
+
+    def plan_pick_and_place(self, X_WG_grasp: np.ndarray, q_start: np.ndarray, t_start: float,
+                            source_bin: str, target_bin: str, lift_z: float) -> Plan:
+        """Plan one pick at ``X_WG_grasp`` in ``source_bin`` and a place in ``target_bin``.
+
+        ``lift_z`` is the world height the gripper frame rises to before moving across (the
+        caller derives it from the object's cloud so the object clears the rims). Both
+        symmetric versions of the grasp (rotated by pi about the approach axis) are tried.
+        """
+        tm = self.scenario.timings
+        gr = self.scenario.gripper
+        n_ik0 = self.n_ik
+        approach_W = X_WG_grasp[:3, 1]
+        X_place_map = self.place_map(source_bin, target_bin)
+        best: Plan | None = None
+        last_reason = "inverse kinematics found no pre-grasp configuration"
+        for flip in (0.0, np.pi):
+            X_grasp = X_WG_grasp @ _rot_y(flip)
+            poses = {
+                "pregrasp": _translate(X_grasp, -gr.pregrasp_distance * approach_W),
+                "grasp": X_grasp,
+            }
+            poses["lift"] = _translate(X_grasp, [0, 0, max(lift_z - X_grasp[2, 3], 0.05)])
+            poses["preplace"] = X_place_map @ poses["lift"]
+            poses["place"] = _translate(X_place_map @ X_grasp, [0, 0, tm.place_clearance])
+            poses["retreat"] = _translate(poses["place"], -gr.pregrasp_distance * (X_place_map[:3, :3] @ approach_W))
+            poses["retreat"][2, 3] = max(poses["retreat"][2, 3], poses["preplace"][2, 3] - 0.1)
+            plan = self._plan_keyframes(poses, q_start, t_start, self._base_yaw(X_place_map))
+            if plan.success:
+                cost = np.sum(np.abs(plan.keyframes["grasp"] - q_start))
+                if best is None or cost < best._cost:  # type: ignore[attr-defined]
+                    plan._cost = cost  # type: ignore[attr-defined]
+                    best = plan
+                    break  # first feasible version is good enough (keeps planning fast)
+            else:
+                last_reason = plan.reason
+        if best is None:
+            return Plan(False, last_reason, n_ik_solves=self.n_ik - n_ik0)
+        best.n_ik_solves = self.n_ik - n_ik0
+        return best
+
+    @staticmethod
+    def _base_yaw(X_map: np.ndarray) -> float | None:
+        """The angle of ``X_map`` when it is a rotation about the world z axis through the
+        robot base (then turning joint 1 by it carries a pick configuration to the place)."""
+        R, p = X_map[:3, :3], X_map[:3, 3]
+        if np.linalg.norm(p) > 1e-6 or abs(R[2, 2] - 1.0) > 1e-9:
+            return None
+        return float(np.arctan2(R[1, 0], R[0, 0]))
+
+    def _plan_keyframes(self, poses: dict, q_start: np.ndarray, t_start: float,
+                        base_yaw: float | None = None) -> Plan:
+        from pydrake.trajectories import PiecewisePolynomial
+
+        tm = self.scenario.timings
+        closed = 0.0
+        # (name, min bin distance for IK, WSG width while there, margin for the path into it)
+        spec = [
+            ("pregrasp", 0.01, self.open_width, 0.005),
+            ("grasp", 0.0005, self.open_width, 0.0),
+            ("lift", 0.01, closed, 0.0),
+            ("preplace", 0.01, closed, 0.005),
+            ("place", 0.0005, closed, 0.0),
+            ("retreat", 0.005, self.open_width, 0.0),
+        ]
+        keyframes = {}
+        q_prev = np.asarray(q_start, dtype=float)
+        mirror = {"preplace": "lift", "place": "grasp", "retreat": "pregrasp"}
+        for name, min_dist, width, path_margin in spec:
+            seed = q_prev
+            if base_yaw is not None and name in mirror:
+                seed = keyframes[mirror[name]].copy()
+                seed[0] = np.clip(seed[0] + base_yaw, self.q_lower[0], self.q_upper[0])
+            q = self.solve_ik(poses[name], seed, min_distance=min_dist,
+                              width=self.open_width if name in ("grasp", "place") else width)
+            if q is None:
+                return Plan(False, f"inverse kinematics found no {name} configuration")
+            if path_margin > 0 and not self.segment_clear(q_prev, q, path_margin, width):
+                return Plan(False, f"the joint-space path to {name} collides with the bins")
+            keyframes[name] = q
+            q_prev = q
+
+        # timing: stop at every keyframe; hold while the gripper closes / opens
+        times = [t_start]
+        qs = [np.asarray(q_start, dtype=float)]
+        arrival = {}
+        t = t_start
+        for name, *_ in spec:
+            slow = name in ("grasp", "place")
+            t += self.segment_time(qs[-1], keyframes[name], tm.min_segment_time * (1.6 if slow else 1.0))
+            times.append(t)
+            qs.append(keyframes[name])
+            arrival[name] = t
+            hold = tm.close_time if name == "grasp" else tm.open_time if name == "place" else 0.0
+            if hold > 0:
+                t += hold
+                times.append(t)
+                qs.append(keyframes[name])
+        Q = np.column_stack(qs)
+        q_traj = PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q))
+        ow = self.open_width
+        wsg_t = [t_start, arrival["grasp"], arrival["grasp"] + tm.close_time,
+                 arrival["place"], arrival["place"] + tm.open_time, t + tm.final_settle_time]
+        wsg_w = [ow, ow, closed, closed, ow, ow]
+        wsg_traj = PiecewisePolynomial.FirstOrderHold(np.array(wsg_t), np.array(wsg_w).reshape(1, -1))
+        return Plan(True, "", q_traj, wsg_traj, keyframes, poses, arrival, t_end=t)
+
+
+def timed(fn, *args, **kwargs):
+    """(result, wall seconds) of ``fn(*args, **kwargs)``."""
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0
