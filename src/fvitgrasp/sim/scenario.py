@@ -118,11 +118,11 @@ class DropSpec:
 
 @dataclass
 class GripperSettings:
-    """WSG 50 command settings: open width (m, max 0.107), force limit (N) of the position
+    """WSG 50 command settings: open width (m, at most 0.11, the WSG 50 joint limits), force limit (N) of the position
     controller, and how far (m) the pre-grasp pose backs off along the approach axis."""
 
     name: str = "wsg_50"
-    open_width: float = 0.107
+    open_width: float = 0.11
     force_limit: float = 40.0
     pregrasp_distance: float = 0.10
 
@@ -225,6 +225,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

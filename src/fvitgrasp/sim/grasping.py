@@ -1,0 +1,164 @@
+"""Grasp selection around :mod:`fvitgrasp.geometry.antipodal`, with Drake-side collision checks.
+
+:func:`search_grasps` runs the vectorised antipodal sampler on a bin's cloud (the bin's walls
+and floor passed to it as world boxes, so it already rejects fingers inside them), then checks
+the best candidates again with Drake's own collision geometry: a scratch ``MultibodyPlant``
+holds a free-floating WSG 50 (fingers fully open) and the bins, and
+``ComputeSignedDistancePairwiseClosestPoints`` on its ``SceneGraph`` gives each candidate's
+clearance at the grasp and at the pre-grasp pose. Candidates that approach from below are
+dropped. The survivors, best first, go to the motion planner, which tries them in order.
+
+Gripper dimensions come from one :class:`~fvitgrasp.geometry.gripper.GripperSpec`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fvitgrasp.geometry.antipodal import AntipodalGrasps, sample_antipodal_grasps
+from fvitgrasp.geometry.camera import transform_points
+from fvitgrasp.geometry.gripper import WSG_50, GripperSpec
+from fvitgrasp.sim.scenario import BinSpec, Scenario
+
+
+@dataclass
+class GraspSearchSettings:
+    """Settings of the antipodal search (see ``sample_antipodal_grasps``) and the filters."""
+
+    n_seeds: int = 120
+    n_rotations: int = 7
+    depths: tuple = (0.01, 0.02, 0.03)
+    max_roll_deg: float = 60.0
+    max_grasps: int = 30
+    min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
+    clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
+    top_down_weight: float = 0.5
+
+
+@dataclass
+class GraspSearchResult:
+    """The sampler's output and which of its candidates survived the Drake-side checks."""
+
+    grasps: AntipodalGrasps
+    feasible: np.ndarray                 # (K,) bool, same order as ``grasps``
+    clearance: np.ndarray                # (K,) metres at the grasp pose
+    reason: str = ""                     # why nothing is feasible (empty when something is)
+
+    @property
+    def X_WG(self) -> np.ndarray:
+        """Feasible candidate poses, best first: (F, 4, 4)."""
+        return self.grasps.X_WG[self.feasible]
+
+    @property
+    def order(self) -> np.ndarray:
+        return np.flatnonzero(self.feasible)
+
+
+def bin_obstacle_boxes(spec: BinSpec, wall_thickness: float = 0.015) -> np.ndarray:
+    """World boxes (5, 2, 3) ``[lo, hi]`` of the bin's floor and four walls (exact for bins
+    yawed by multiples of 90 degrees)."""
+    ix, iy, iz = np.asarray(spec.inner_size, dtype=float)
+    hx, hy, t = ix / 2, iy / 2, wall_thickness
+    top = spec.floor_height + iz
+    boxes_B = [
+        [[-hx - t, -hy - t, 0.0], [hx + t, hy + t, spec.floor_height]],  # floor
+        [[hx, -hy - t, 0.0], [hx + t, hy + t, top]],                    # +x wall
+        [[-hx - t, -hy - t, 0.0], [-hx, hy + t, top]],                  # -x wall
+        [[-hx - t, hy, 0.0], [hx + t, hy + t, top]],                    # +y wall
+        [[-hx - t, -hy - t, 0.0], [hx + t, -hy, top]],                  # -y wall
+    ]
+    out = []
+    for lo, hi in boxes_B:
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        cw = transform_points(spec.X_WB(), corners)
+        out.append([cw.min(axis=0), cw.max(axis=0)])
+    return np.asarray(out)
+
+
+class GripperCollisionChecker:
+    """Clearance of a free-floating, fully open WSG 50 from the bins, by Drake's SceneGraph.
+
+    Build once per scenario (about 0.1 s) and reuse; each query moves the gripper body in a
+    scratch context and asks for the closest geometry pairs within a small distance.
+    """
+
+    def __init__(self, scenario: Scenario, width: float | None = None):
+        from pydrake.math import RigidTransform
+        from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+        from pydrake.systems.framework import DiagramBuilder
+
+        from fvitgrasp.sim.models import BIN_URL, WSG_URL, make_parser
+        from fvitgrasp.sim.station import _rigid
+
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+        parser = make_parser(plant, scenario.object)
+        parser.SetAutoRenaming(True)
+        (wsg,) = parser.AddModels(url=WSG_URL)
+        for spec in scenario.bins:
+            (b,) = parser.AddModels(url=BIN_URL)
+            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("bin_base", b), _rigid(spec.X_WB()))
+        plant.Finalize()
+        self.plant, self.scene_graph = plant, scene_graph
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
+        self.sg_context = scene_graph.GetMyContextFromRoot(self.context)
+        self.body = plant.GetBodyByName("body", wsg)
+        width = scenario.gripper.open_width if width is None else width
+        plant.GetJointByName("left_finger_sliding_joint", wsg).set_translation(self.plant_context, -width / 2)
+        plant.GetJointByName("right_finger_sliding_joint", wsg).set_translation(self.plant_context, width / 2)
+        self._RigidTransform = RigidTransform
+
+    def clearance(self, X_WG: np.ndarray, max_distance: float = 0.02) -> np.ndarray:
+        """(K,) smallest distance (m, negative = penetration) between the gripper at each pose
+        and the bins, capped at ``max_distance``."""
+        X_WG = np.asarray(X_WG, dtype=float).reshape(-1, 4, 4)
+        out = np.full(len(X_WG), max_distance)
+        for i, X in enumerate(X_WG):
+            self.plant.SetFreeBodyPose(self.plant_context, self.body, self._RigidTransform(X))
+            query = self.scene_graph.get_query_output_port().Eval(self.sg_context)
+            pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+            if pairs:
+                out[i] = min(p.distance for p in pairs)
+        return out
+
+
+def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name: str,
+                  rng: np.random.Generator, checker: GripperCollisionChecker,
+                  settings: GraspSearchSettings | None = None, gripper: GripperSpec = WSG_50,
+                  seed_mask: np.ndarray | None = None) -> GraspSearchResult:
+    """Antipodal candidates on the cloud of ``bin_name``, checked against the bins by Drake.
+
+    ``seed_mask`` (N,) restricts where grasps are seeded (the hybrid method's predicted
+    region); the whole cloud is still used for collisions and scoring.
+    """
+    s = settings or GraspSearchSettings()
+    obstacles = np.concatenate([bin_obstacle_boxes(b) for b in scenario.bins])
+    grasps = sample_antipodal_grasps(
+        p_W, n_W, gripper, rng, n_seeds=s.n_seeds, n_rotations=s.n_rotations, depths=s.depths,
+        max_roll=np.deg2rad(s.max_roll_deg), seed_mask=seed_mask, obstacles_W=obstacles,
+        max_grasps=s.max_grasps, approach_distance=scenario.gripper.pregrasp_distance,
+        top_down_weight=s.top_down_weight)
+    K = len(grasps)
+    if K == 0:
+        return GraspSearchResult(grasps, np.zeros(0, bool), np.zeros(0),
+                                 f"no antipodal grasp on the cloud ({grasps.summary()})")
+    feasible = grasps.top_down >= s.min_top_down
+    clearance = np.full(K, -np.inf)
+    idx = np.flatnonzero(feasible)
+    if len(idx):
+        X = grasps.X_WG[idx]
+        c_grasp = checker.clearance(X)
+        X_pre = X.copy()
+        X_pre[:, :3, 3] -= scenario.gripper.pregrasp_distance * X[:, :3, 1]
+        c_pre = checker.clearance(X_pre)
+        clearance[idx] = np.minimum(c_grasp, c_pre)
+        feasible[idx] = clearance[idx] >= s.clearance
+    reason = ""
+    if not feasible.any():
+        reason = (f"all {K} antipodal grasps collide with the bins or approach from below "
+                  f"({grasps.summary()})")
+    return GraspSearchResult(grasps, feasible, clearance, reason)
