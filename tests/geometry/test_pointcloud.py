@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fvitgrasp.geometry.pointcloud import crop_box, estimate_normals, voxel_downsample
+from fvitgrasp.geometry.pointcloud import (
+    crop_box,
+    estimate_normals,
+    estimate_normals_and_curvature,
+    voxel_downsample,
+)
 
 
 def test_crop_box_is_inclusive_and_validates():
@@ -98,3 +103,23 @@ def test_estimate_normals_validates_input():
         estimate_normals(p, viewpoint_W=np.zeros((5, 3)))
     with pytest.raises(ValueError, match="at least 3 points"):
         estimate_normals(p[:2], viewpoint_W=np.zeros(3))
+
+
+def test_surface_variation_is_near_zero_on_faces_and_large_on_edges():
+    # Two perpendicular faces of a box meeting along the y axis (an edge at x = z = 0).
+    g = np.arange(0.001, 0.05, 0.002)
+    a, b = np.meshgrid(g, np.arange(-0.025, 0.025, 0.002), indexing="ij")
+    top = np.column_stack([-a.ravel(), b.ravel(), np.zeros(a.size)])  # z = 0, x < 0
+    side = np.column_stack([np.zeros(a.size), b.ravel(), -a.ravel()])  # x = 0, z < 0
+    p = np.vstack([top, side])
+    normals, curvature = estimate_normals_and_curvature(p, k=15, viewpoint_W=np.array([0.5, 0.0, 0.5]))
+    far = np.maximum(np.abs(p[:, 0]), np.abs(p[:, 2])) > 0.012
+    near = np.maximum(np.abs(p[:, 0]), np.abs(p[:, 2])) < 0.002
+    assert np.max(curvature[far]) < 1e-6
+    assert np.min(curvature[near]) > 0.03
+    assert np.all(curvature >= 0) and np.all(curvature <= 1 / 3 + 1e-12)
+    # Far from the edge the normals are the faces' own; at the edge PCA bisects them.
+    np.testing.assert_allclose(normals[: len(top)][far[: len(top)]], np.tile([0, 0, 1.0], (far[: len(top)].sum(), 1)), atol=1e-9)
+    bisector = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)
+    assert np.min(normals[near] @ bisector) > 0.9
+    np.testing.assert_allclose(estimate_normals(p, k=15, viewpoint_W=np.array([0.5, 0.0, 0.5])), normals)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["crop_box", "voxel_downsample", "estimate_normals"]
+__all__ = ["crop_box", "voxel_downsample", "estimate_normals", "estimate_normals_and_curvature"]
 
 
 def _as_cloud(p: np.ndarray, name: str = "p") -> np.ndarray:
@@ -101,7 +101,20 @@ def estimate_normals(p: np.ndarray, k: int = 20, *, viewpoint_W: np.ndarray, wor
     then chosen so that it points towards ``viewpoint_W``: the camera position, a (3,)
     vector, or (N, 3) with one viewpoint per point when the cloud merges several cameras
     (pass each point's own camera, so each surface is oriented towards the camera that saw
-    it). ``viewpoint_W`` must be in the same frame as ``p``.
+    it). ``viewpoint_W`` must be in the same frame as ``p``. ``workers`` is passed to the
+    k-d tree query (-1: all cores).
+    """
+    return estimate_normals_and_curvature(p, k, viewpoint_W=viewpoint_W, workers=workers)[0]
+
+
+def estimate_normals_and_curvature(
+    p: np.ndarray, k: int = 20, *, viewpoint_W: np.ndarray, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`estimate_normals` plus each patch's *surface variation* (N,),
+    ``lambda_min / (lambda_0 + lambda_1 + lambda_2)`` of the same covariance (Pauly et al.):
+    about 0 on a flat or gently curved patch, up to 1/3 for an isotropic blob, and
+    0.05-0.1 on a box's edge, where PCA blends the two faces into a bisecting normal that no
+    real surface has. Grasp scoring uses it to distrust such normals.
     """
     p = _as_cloud(p)
     n = len(p)
@@ -118,8 +131,11 @@ def estimate_normals(p: np.ndarray, k: int = 20, *, viewpoint_W: np.ndarray, wor
     patches = p[idx]  # (N, k, 3)
     centred = patches - patches.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", centred, centred) / k
-    _, vecs = np.linalg.eigh(cov)  # eigenvalues ascending
+    vals, vecs = np.linalg.eigh(cov)  # eigenvalues ascending
     normals = vecs[:, :, 0]
     flip = np.einsum("ni,ni->n", normals, view - p) < 0
     normals[flip] *= -1.0
-    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    total = vals.sum(axis=1)
+    curvature = np.where(total > 0, np.clip(vals[:, 0], 0.0, None) / np.where(total > 0, total, 1.0), 0.0)
+    return normals, curvature

@@ -1,0 +1,493 @@
+"""Antipodal grasp candidates for a parallel-jaw gripper, sampled and scored on a point cloud.
+
+The search follows the antipodal sampler of the MIT manipulation course, vectorised so that
+all candidates are checked at once:
+
+1. **Sample** seed points of the cloud (``rng`` passed in). For each seed with outward
+   normal ``n``, the closing axis is ``x_G = -n`` (pointing into the object). The approach
+   axis ``y_G`` starts as the direction closest to straight down (``-z_W``) that is
+   perpendicular to ``x_G`` and is rolled about ``x_G`` by ``n_rotations`` angles in
+   ``[-max_roll, max_roll]``; for each of a few ``depths`` (how far the finger tips reach
+   past the seed along ``y_G``) the gripper frame G is placed so that the seed lies on the
+   inner face of the left (``-x_G``) finger, fully open, in the fingers' mid-plane.
+2. **Centre** each candidate along ``x_G`` so that the cloud points between the jaws (the
+   gripper's closing region) lie in the middle: when the jaws close they meet the object at
+   the same time.
+3. **Reject** a candidate when a cloud point lies inside a finger (fully open) or the palm,
+   optionally swept back along ``-y_G`` by ``approach_distance`` (the last stretch of the
+   approach); when one of its boxes overlaps a world obstacle box (bin floor, walls: exact
+   separating-axis test); when the pads' contact region holds fewer than
+   ``min_contact_points`` points; or when the object there is thinner than the closed pads.
+4. **Score** ``antipodality + top_down_weight * top_down - offcentre_weight * offcentre``:
+   ``antipodality`` is the mean over the two jaws of the mean ``w_i (n_i . x_G)^2`` of the
+   points next to that jaw in the contact region (1: both jaws press on surfaces
+   perpendicular to the closing axis). PCA normals on an edge bisect its two faces and so
+   look antipodal to a closing axis across the edge; when the caller passes each point's
+   surface variation (``pointcloud.estimate_normals_and_curvature``), the weight
+   ``w_i`` (1 below ``max_curvature / 2``, linearly down to 0 at ``max_curvature``)
+   discounts them, and seeds are
+   drawn only where ``w_i > 0``; without it every ``w_i = 1``;
+   ``top_down = y_G . (-z_W)`` prefers approaching from above; ``offcentre`` is the
+   contact points' mean |z_G| offset from the fingers' mid-plane relative to half the
+   finger width.
+
+The cloud and its normals must be in the world frame W (``z_W`` up). Gripper dimensions come
+from a :class:`~fvitgrasp.geometry.gripper.GripperSpec`; G is its frame (see that module).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fvitgrasp.geometry.gripper import GripperSpec
+
+__all__ = [
+    "AntipodalGrasps",
+    "GraspEvaluation",
+    "REJECT_REASONS",
+    "antipodal_candidate_frames",
+    "evaluate_grasps",
+    "sample_antipodal_grasps",
+]
+
+#: Why a candidate was rejected, in the order the checks are reported (first failing wins).
+REJECT_REASONS = (
+    "empty_closing_region",
+    "cloud_collision",
+    "obstacle_collision",
+    "too_few_contacts",
+    "too_thin",
+)
+
+
+@dataclass
+class GraspEvaluation:
+    """Per-candidate results of :func:`evaluate_grasps`, all arrays of length C.
+
+    ``X_WG`` are the (re-centred) candidate poses, ``valid`` says which passed every check,
+    ``reason`` names the first failed check (``""`` when valid, else one of
+    ``REJECT_REASONS``); ``score`` is ``-inf`` for rejected candidates. ``width`` is the
+    object's extent along ``x_G`` in the contact region (m), ``n_contact`` the number of
+    cloud points there.
+    """
+
+    X_WG: np.ndarray
+    valid: np.ndarray
+    reason: np.ndarray
+    score: np.ndarray
+    antipodality: np.ndarray
+    top_down: np.ndarray
+    offcentre: np.ndarray
+    width: np.ndarray
+    n_contact: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    def rejection_counts(self) -> dict[str, int]:
+        """How many candidates each check rejected."""
+        return {r: int(np.count_nonzero(self.reason == r)) for r in REJECT_REASONS}
+
+
+@dataclass
+class AntipodalGrasps:
+    """The best K grasps, best first. ``X_WG`` (K, 4, 4) poses of the gripper frame G in W
+    (centred on the object along the closing axis), ``score`` (K,) and its terms
+    ``antipodality``, ``top_down``, ``offcentre`` (see the module docstring), ``width`` (K,)
+    the object's extent between the pads (m; ``gripper.opening_for_width(width)`` is the
+    joint width at contact), ``n_contact`` points between the pads, and where each came
+    from: ``seed_index`` into the cloud, ``roll`` (rad) and ``depth`` (m).
+
+    ``n_evaluated`` candidates were checked; ``rejected`` counts them by reason, so an empty
+    result can say why."""
+
+    X_WG: np.ndarray
+    score: np.ndarray
+    antipodality: np.ndarray
+    top_down: np.ndarray
+    offcentre: np.ndarray
+    width: np.ndarray
+    n_contact: np.ndarray
+    seed_index: np.ndarray
+    roll: np.ndarray
+    depth: np.ndarray
+    n_evaluated: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.score)
+
+    def summary(self) -> str:
+        """One line for logs: how many were found, the best score, what was rejected."""
+        rej = ", ".join(f"{k}={v}" for k, v in self.rejected.items() if v)
+        best = f", best score {self.score[0]:.3f}" if len(self) else ""
+        return f"{len(self)} grasps from {self.n_evaluated} candidates{best}; rejected: {rej or 'none'}"
+
+
+# -------------------------------------------------------------------------------------------
+# input checks
+
+
+def _as_cloud(p: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(p, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), found {np.shape(p)}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr
+
+
+def _as_obstacles(obstacles_W: np.ndarray | None) -> np.ndarray:
+    if obstacles_W is None:
+        return np.zeros((0, 2, 3))
+    arr = np.asarray(obstacles_W, dtype=float)
+    if arr.ndim == 2 and arr.shape == (2, 3):
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (2, 3):
+        raise ValueError(f"obstacles_W must be (M, 2, 3) world boxes [lo, hi], found shape {np.shape(obstacles_W)}")
+    if np.any(arr[:, 0] > arr[:, 1]):
+        bad = int(np.flatnonzero(np.any(arr[:, 0] > arr[:, 1], axis=1))[0])
+        raise ValueError(f"obstacle box {bad} has lo > hi: {arr[bad].tolist()}")
+    return arr
+
+
+def _contact_weight(curvature: np.ndarray | None, max_curvature: float, n: int) -> np.ndarray:
+    """Per-point trust in the normal: 1 up to ``max_curvature / 2`` (flat or gently curved,
+    sensor noise included), falling linearly to 0 at ``max_curvature`` (edges, corners)."""
+    if curvature is None:
+        return np.ones(n)
+    c = np.asarray(curvature, dtype=float)
+    if c.shape != (n,):
+        raise ValueError(f"curvature must have shape ({n},) like the cloud, found {c.shape}")
+    if not (max_curvature > 0):
+        raise ValueError(f"max_curvature must be positive, found {max_curvature!r}")
+    return np.clip(2.0 * (max_curvature - c) / max_curvature, 0.0, 1.0)
+
+
+# -------------------------------------------------------------------------------------------
+# candidate poses
+
+
+def antipodal_candidate_frames(
+    p_seed_W: np.ndarray,
+    n_seed_W: np.ndarray,
+    gripper: GripperSpec,
+    rolls: np.ndarray,
+    depths: np.ndarray,
+) -> np.ndarray:
+    """Candidate poses X_WG (S * R * D, 4, 4), ordered seed-major, then roll, then depth.
+
+    For each seed point with outward normal ``n``: ``x_G = -n``; ``y_G`` is the direction
+    nearest to ``-z_W`` perpendicular to ``x_G`` (for a vertical normal, where every such
+    direction is horizontal, the one nearest to ``-x_W`` or ``-y_W``), rotated about ``x_G``
+    by each roll; the seed sits on the fully open left finger's inner face, ``depth`` back
+    from the finger tips, at ``z_G = 0``.
+    """
+    p_seed_W = _as_cloud(p_seed_W, "p_seed_W")
+    n = _as_cloud(n_seed_W, "n_seed_W")
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    rolls = np.asarray(rolls, dtype=float).reshape(-1)
+    depths = np.asarray(depths, dtype=float).reshape(-1)
+    x = -n
+    down = np.array([0.0, 0.0, -1.0])
+    y0 = down - (x @ down)[:, None] * x
+    norm = np.linalg.norm(y0, axis=1)
+    flat = norm < 1e-6
+    if flat.any():  # normal (anti)parallel to z_W: any horizontal approach; pick a stable one
+        for alt in (np.array([-1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])):
+            cand = alt - (x[flat] @ alt)[:, None] * x[flat]
+            ok = np.linalg.norm(cand, axis=1) > 1e-6
+            idx = np.flatnonzero(flat)[ok]
+            y0[idx] = cand[ok]
+            flat[idx] = False
+        norm = np.linalg.norm(y0, axis=1)
+    y0 /= norm[:, None]
+    z0 = np.cross(x, y0)
+
+    c, s = np.cos(rolls), np.sin(rolls)
+    y = c[None, :, None] * y0[:, None, :] + s[None, :, None] * z0[:, None, :]  # (S, R, 3)
+    z = -s[None, :, None] * y0[:, None, :] + c[None, :, None] * z0[:, None, :]
+    xs = np.broadcast_to(x[:, None, :], y.shape)
+    R = np.stack([xs, y, z], axis=-1)  # columns are the G axes in W: (S, R, 3, 3)
+
+    p_seed_G = np.zeros((len(depths), 3))
+    p_seed_G[:, 0] = -gripper.max_gap / 2
+    p_seed_G[:, 1] = gripper.finger_tip_y - depths
+    # p_WG = p_WS - R_WG p_GS, for every (seed, roll, depth).
+    offset = np.einsum("srij,dj->srdi", R, p_seed_G)
+    p_WG = p_seed_W[:, None, None, :] - offset
+
+    S, Rn, D = len(p_seed_W), len(rolls), len(depths)
+    X = np.zeros((S, Rn, D, 4, 4))
+    X[..., :3, :3] = R[:, :, None]
+    X[..., :3, 3] = p_WG
+    X[..., 3, 3] = 1.0
+    return X.reshape(S * Rn * D, 4, 4)
+
+
+# -------------------------------------------------------------------------------------------
+# evaluation
+
+
+def _boxes_overlap_obstacles(
+    boxes_G: np.ndarray, R_WG: np.ndarray, p_WG: np.ndarray, obstacles_W: np.ndarray
+) -> np.ndarray:
+    """(C,) True where any gripper box (B, 2, 3) in G, placed at (R_WG, p_WG), overlaps any
+    world axis-aligned box: separating-axis test over the 15 axes of two boxes."""
+    C = len(R_WG)
+    if len(obstacles_W) == 0:
+        return np.zeros(C, dtype=bool)
+    h_b = (boxes_G[:, 1] - boxes_G[:, 0]) / 2  # (B, 3)
+    c_bG = (boxes_G[:, 1] + boxes_G[:, 0]) / 2
+    c_bW = p_WG[:, None, :] + np.einsum("cij,bj->cbi", R_WG, c_bG)  # (C, B, 3)
+    h_o = (obstacles_W[:, 1] - obstacles_W[:, 0]) / 2  # (M, 3)
+    c_o = (obstacles_W[:, 1] + obstacles_W[:, 0]) / 2
+    eye = np.broadcast_to(np.eye(3), (C, 3, 3))
+    box_axes = np.swapaxes(R_WG, 1, 2)  # rows are the G axes in W
+    cross = np.cross(eye[:, :, None, :], box_axes[:, None, :, :]).reshape(C, 9, 3)
+    L = np.concatenate([eye, box_axes, cross], axis=1)  # (C, 15, 3)
+    r_box = np.abs(np.einsum("cai,cik->cak", L, R_WG)) @ h_b.T  # (C, 15, B)
+    r_obs = np.abs(L) @ h_o.T  # (C, 15, M)
+    d = c_o[None, None, :, :] - c_bW[:, :, None, :]  # (C, B, M, 3)
+    proj = np.abs(np.einsum("cai,cbmi->cbma", L, d))  # (C, B, M, 15)
+    radius = r_box.transpose(0, 2, 1)[:, :, None, :] + r_obs.transpose(0, 2, 1)[:, None, :, :]
+    separated = np.any(proj > radius + 1e-9, axis=-1)  # (C, B, M)
+    return ~np.all(separated, axis=(1, 2))
+
+
+def evaluate_grasps(
+    p_W: np.ndarray,
+    n_W: np.ndarray,
+    X_WG: np.ndarray,
+    gripper: GripperSpec,
+    *,
+    obstacles_W: np.ndarray | None = None,
+    curvature: np.ndarray | None = None,
+    max_curvature: float = 0.03,
+    recentre: bool = True,
+    approach_distance: float = 0.0,
+    min_contact_points: int = 5,
+    contact_band: float = 0.005,
+    top_down_weight: float = 0.5,
+    offcentre_weight: float = 0.1,
+    max_chunk_elements: int = 2_000_000,
+) -> GraspEvaluation:
+    """Check and score given gripper poses ``X_WG`` (C, 4, 4) against the cloud ``p_W``
+    with unit normals ``n_W`` (both (N, 3) in W); see the module docstring for the checks
+    and the score. ``obstacles_W`` (M, 2, 3) are world boxes ``[lo, hi]`` the gripper must
+    not touch. ``curvature`` (N,) is the optional surface variation that discounts edge
+    normals (see the module docstring). With ``recentre`` the poses are first shifted along ``x_G`` to centre the
+    points between the jaws (returned in the result's ``X_WG``). Candidates are processed
+    in chunks of about ``max_chunk_elements`` candidate-point pairs to bound memory.
+    """
+    p_W = _as_cloud(p_W, "p_W")
+    n_W = _as_cloud(n_W, "n_W")
+    if n_W.shape != p_W.shape:
+        raise ValueError(f"n_W must match p_W's shape {p_W.shape}, found {n_W.shape}")
+    X_WG = np.asarray(X_WG, dtype=float)
+    if X_WG.ndim == 2:
+        X_WG = X_WG[None]
+    if X_WG.ndim != 3 or X_WG.shape[1:] != (4, 4):
+        raise ValueError(f"X_WG must be (C, 4, 4) poses, found shape {np.shape(X_WG)}")
+    if len(p_W) == 0:
+        raise ValueError("the point cloud is empty: nothing to grasp")
+    if approach_distance < 0:
+        raise ValueError(f"approach_distance must be >= 0, found {approach_distance}")
+    obstacles = _as_obstacles(obstacles_W)
+    weight = _contact_weight(curvature, max_curvature, len(p_W)).astype(np.float32)
+
+    C, N = len(X_WG), len(p_W)
+    closing = gripper.closing_region()
+    contact = gripper.contact_region()
+    swept = gripper.collision_boxes()  # palm, left, right at full opening
+    swept[:, 0, 1] -= approach_distance  # each box swept back along -y_G over the approach
+    finger_half_z = gripper.finger_size[2] / 2
+
+    out_X = X_WG.copy()
+    reason_code = np.full(C, -1, dtype=int)
+    antipodality = np.zeros(C)
+    width = np.zeros(C)
+    offcentre = np.zeros(C)
+    n_contact = np.zeros(C, dtype=int)
+    chunk = max(1, int(max_chunk_elements) // N)
+
+    p32 = p_W.astype(np.float32)
+    n32 = n_W.astype(np.float32)
+    for start in range(0, C, chunk):
+        sl = slice(start, min(C, start + chunk))
+        R = X_WG[sl, :3, :3]
+        t = X_WG[sl, :3, 3]
+        # Cloud in each candidate's frame, p_G = R_WG^T (p_W - p_WG), in float32 (0.1 um
+        # rounding at metre scale) to halve the memory traffic of the (c, N) masks below.
+        R32 = R.astype(np.float32)
+        P = p32 @ R32 - np.einsum("cj,cji->ci", t, R).astype(np.float32)[:, None, :]  # (c, N, 3)
+        y, z = P[..., 1], P[..., 2]
+        x = P[..., 0]
+        nx = np.einsum("cj,nj->cn", R32[:, :, 0], n32)  # normals' component along x_G
+
+        # Box tests factor into per-axis slabs; the y and z slabs are shared by several
+        # boxes and do not change when recentring moves the pose along x_G.
+        slabs: dict[tuple[int, float, float], np.ndarray] = {}
+
+        def yz(box: np.ndarray) -> np.ndarray:
+            key = (float(box[0, 1]), float(box[1, 1]), float(box[0, 2]), float(box[1, 2]))
+            if key not in slabs:
+                slabs[key] = (y >= key[0]) & (y <= key[1]) & (z >= key[2]) & (z <= key[3])
+            return slabs[key]
+
+        def inside(box: np.ndarray) -> np.ndarray:
+            return yz(box) & (x >= box[0, 0]) & (x <= box[1, 0])
+
+        in_closing = inside(closing)
+        has_points = in_closing.any(axis=1)
+        if recentre:
+            xmin = np.where(in_closing, x, np.inf).min(axis=1)
+            xmax = np.where(in_closing, x, -np.inf).max(axis=1)
+            shift = np.where(has_points, (np.where(has_points, xmin, 0.0) + np.where(has_points, xmax, 0.0)) / 2, 0.0)
+            x = x - shift.astype(np.float32)[:, None]
+            out_X[sl, :3, 3] = t + shift[:, None] * R[:, :, 0]
+
+        collides = np.zeros(len(R), dtype=bool)
+        for box in swept:
+            collides |= inside(box).any(axis=1)
+        # A box translated along its own y axis sweeps exactly a longer box: checking the
+        # swept boxes covers the whole straight approach, not just its two ends.
+        hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], obstacles)
+
+        in_contact = inside(contact)
+        count = in_contact.sum(axis=1)
+        cmin = np.where(in_contact, x, np.inf).min(axis=1)
+        cmax = np.where(in_contact, x, -np.inf).max(axis=1)
+        w = np.where(count > 0, np.where(count > 0, cmax, 0.0) - np.where(count > 0, cmin, 0.0), 0.0)
+        left = in_contact & (x <= (cmin + contact_band)[:, None])
+        right = in_contact & (x >= (cmax - contact_band)[:, None])
+        nx2 = nx * nx * weight[None, :]
+        a_left = np.where(left, nx2, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
+        a_right = np.where(right, nx2, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
+        zmean = np.where(in_contact, z, 0).sum(axis=1, dtype=float) / np.maximum(count, 1)
+
+        checks = (
+            ~has_points,
+            collides,
+            hits_obstacle,
+            count < min_contact_points,
+            w < gripper.pad_gap(0.0),
+        )
+        code = np.full(len(R), -1, dtype=int)
+        for i in reversed(range(len(checks))):  # first failing check wins
+            code[checks[i]] = i
+        reason_code[sl] = code
+        antipodality[sl] = 0.5 * (a_left + a_right)
+        width[sl] = w
+        offcentre[sl] = np.abs(zmean) / finger_half_z
+        n_contact[sl] = count
+
+    top_down = -X_WG[:, 2, 1]  # y_G . (-z_W)
+    valid = reason_code < 0
+    score = antipodality + top_down_weight * top_down - offcentre_weight * offcentre
+    score = np.where(valid, score, -np.inf)
+    names = np.array(("",) + REJECT_REASONS)
+    return GraspEvaluation(
+        X_WG=out_X,
+        valid=valid,
+        reason=names[reason_code + 1],
+        score=score,
+        antipodality=antipodality,
+        top_down=top_down,
+        offcentre=offcentre,
+        width=width,
+        n_contact=n_contact,
+    )
+
+
+# -------------------------------------------------------------------------------------------
+# the search
+
+
+def sample_antipodal_grasps(
+    p_W: np.ndarray,
+    n_W: np.ndarray,
+    gripper: GripperSpec,
+    rng: np.random.Generator,
+    *,
+    n_seeds: int = 100,
+    n_rotations: int = 5,
+    depths: tuple[float, ...] | np.ndarray = (0.01, 0.02),
+    max_roll: float = np.pi / 3,
+    seed_mask: np.ndarray | None = None,
+    obstacles_W: np.ndarray | None = None,
+    curvature: np.ndarray | None = None,
+    max_curvature: float = 0.03,
+    max_grasps: int = 10,
+    **scoring,
+) -> AntipodalGrasps:
+    """Sample antipodal candidates on the cloud ``p_W`` (normals ``n_W``, outward, unit) and
+    return the best ``max_grasps`` valid ones, best first.
+
+    ``n_seeds`` seed points are drawn without replacement with ``rng`` (from the points where
+    ``seed_mask`` is True, when given: e.g. the hybrid's predicted image region, while
+    collisions are still checked against the whole cloud); each seed gives ``n_rotations``
+    rolls about the closing axis, evenly spaced in ``[-max_roll, max_roll]`` (0 alone when
+    ``n_rotations == 1``), times ``len(depths)`` finger depths (m past the seed). With
+    ``curvature`` (N,), seeds come only from points whose surface variation is below
+    ``max_curvature`` (edges have no trustworthy normal to close along).
+    ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``, ``approach_distance``,
+    ``min_contact_points``, ``contact_band``, ``top_down_weight``, ``offcentre_weight``) go to
+    :func:`evaluate_grasps`.
+    """
+    p_W = _as_cloud(p_W, "p_W")
+    n_W = _as_cloud(n_W, "n_W")
+    if n_W.shape != p_W.shape:
+        raise ValueError(f"n_W must match p_W's shape {p_W.shape}, found {n_W.shape}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
+    if n_seeds < 1 or n_rotations < 1 or max_grasps < 1:
+        raise ValueError("n_seeds, n_rotations and max_grasps must be >= 1")
+    depths = np.asarray(depths, dtype=float).reshape(-1)
+    if len(depths) == 0 or np.any(depths < 0) or np.any(depths > gripper.finger_size[1]):
+        raise ValueError(f"depths must be 1+ values in [0, finger length {gripper.finger_size[1]}], found {depths.tolist()}")
+    unknown = set(scoring) - {
+        "recentre", "approach_distance", "min_contact_points", "contact_band",
+        "top_down_weight", "offcentre_weight", "max_chunk_elements",
+    }
+    if unknown:
+        raise TypeError(f"unknown scoring option(s): {sorted(unknown)}")
+
+    eligible = np.arange(len(p_W))
+    if seed_mask is not None:
+        seed_mask = np.asarray(seed_mask, dtype=bool)
+        if seed_mask.shape != (len(p_W),):
+            raise ValueError(f"seed_mask must be a ({len(p_W)},) bool mask, found shape {seed_mask.shape}")
+        eligible = np.flatnonzero(seed_mask)
+    if curvature is not None:
+        trusted = _contact_weight(curvature, max_curvature, len(p_W)) > 0
+        eligible = eligible[trusted[eligible]]
+    seeds = rng.choice(eligible, size=min(n_seeds, len(eligible)), replace=False) if len(eligible) else eligible
+    rolls = np.linspace(-max_roll, max_roll, n_rotations) if n_rotations > 1 else np.zeros(1)
+
+    X = antipodal_candidate_frames(p_W[seeds], n_W[seeds], gripper, rolls, depths)
+    ev = evaluate_grasps(
+        p_W, n_W, X, gripper, obstacles_W=obstacles_W, curvature=curvature, max_curvature=max_curvature, **scoring
+    )
+
+    seed_of = np.repeat(seeds, len(rolls) * len(depths))
+    roll_of = np.tile(np.repeat(rolls, len(depths)), len(seeds))
+    depth_of = np.tile(depths, len(seeds) * len(rolls))
+    valid = np.flatnonzero(ev.valid)
+    best = valid[np.argsort(-ev.score[valid], kind="stable")][:max_grasps]
+    return AntipodalGrasps(
+        X_WG=ev.X_WG[best],
+        score=ev.score[best],
+        antipodality=ev.antipodality[best],
+        top_down=ev.top_down[best],
+        offcentre=ev.offcentre[best],
+        width=ev.width[best],
+        n_contact=ev.n_contact[best],
+        seed_index=seed_of[best],
+        roll=roll_of[best],
+        depth=depth_of[best],
+        n_evaluated=len(ev),
+        rejected=ev.rejection_counts(),
+    )
