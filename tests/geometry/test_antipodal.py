@@ -132,6 +132,25 @@ def test_face_grasp_outscores_a_grasp_across_the_corners(box):
     assert plain.score[0] > plain.score[1]
 
 
+def test_a_jaw_without_a_visible_opposing_face_scores_at_most_half(box):
+    p_W, n_W, curv, R_WB, centre = box
+    # Pads from 15 mm below the top face to above it: the top face is between the jaws.
+    X = _pose_with_tips_at(R_WB[:, 0], centre[:2], BOX_SIZE[2] - 0.015)
+    full = evaluate_grasps(p_W, n_W, X, WSG_50, curvature=curv)
+    # As seen by a camera on the -x side of the box: the +x face is missing, so the right
+    # jaw's band holds only the top face's edge (normals +z_W, perpendicular to x_G).
+    x_B = (p_W - centre) @ R_WB[:, 0]
+    keep = x_B < BOX_SIZE[0] / 2 - 0.001
+    one_sided = evaluate_grasps(p_W[keep], n_W[keep], X, WSG_50, curvature=curv[keep])
+    assert full.valid[0] and one_sided.valid[0]
+    assert one_sided.antipodality[0] < 0.55 and one_sided.antipodality[0] < full.antipodality[0] - 0.15
+    np.testing.assert_allclose(one_sided.width[0], full.width[0], atol=0.003)
+    # Only the -x face: both jaws' bands hold the same points, which face the left jaw only.
+    face = x_B < -BOX_SIZE[0] / 2 + 0.001
+    sliver = evaluate_grasps(p_W[face], n_W[face], X, WSG_50, min_contact_points=1)
+    assert sliver.reason[0] == "too_thin" and sliver.antipodality[0] < 0.55
+
+
 def test_candidate_penetrating_the_cloud_is_rejected(box):
     p_W, n_W, curv, R_WB, centre = box
     axis = R_WB[:, 0]

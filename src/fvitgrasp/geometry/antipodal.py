@@ -20,8 +20,11 @@ all candidates are checked at once:
    ``min_contact_points`` points; or when the object there is thinner than the closed pads.
 4. **Score** ``antipodality + top_down_weight * top_down - offcentre_weight * offcentre``:
    ``antipodality`` is the mean over the two jaws of the mean ``w_i (n_i . x_G)^2`` of the
-   points next to that jaw in the contact region (1: both jaws press on surfaces
-   perpendicular to the closing axis). PCA normals on an edge bisect its two faces and so
+   points next to that jaw in the contact region (within ``contact_band`` of the object's
+   extreme there), counting only normals that face that jaw (``n_i . x_G < 0`` at the left
+   jaw, ``> 0`` at the right one; normals oriented towards the camera point out of the
+   material): 1 when both jaws press on surfaces perpendicular to the closing axis, at most
+   0.5 when only one jaw's surface is seen, as with a single camera. PCA normals on an edge bisect its two faces and so
    look antipodal to a closing axis across the edge; when the caller passes each point's
    surface variation (``pointcloud.estimate_normals_and_curvature``), the weight
    ``w_i`` (1 below ``max_curvature / 2``, linearly down to 0 at ``max_curvature``)
@@ -363,9 +366,12 @@ def evaluate_grasps(
         w = np.where(count > 0, np.where(count > 0, cmax, 0.0) - np.where(count > 0, cmin, 0.0), 0.0)
         left = in_contact & (x <= (cmin + contact_band)[:, None])
         right = in_contact & (x >= (cmax - contact_band)[:, None])
-        nx2 = nx * nx * weight[None, :]
-        a_left = np.where(left, nx2, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
-        a_right = np.where(right, nx2, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
+        # Outward normals at the left jaw must face it (-x_G), at the right jaw +x_G: one
+        # visible face seen from both jaws' bands (a thin sliver) scores for one jaw only.
+        faces_left = np.minimum(nx, 0) ** 2 * weight[None, :]
+        faces_right = np.maximum(nx, 0) ** 2 * weight[None, :]
+        a_left = np.where(left, faces_left, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
+        a_right = np.where(right, faces_right, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
         zmean = np.where(in_contact, z, 0).sum(axis=1, dtype=float) / np.maximum(count, 1)
 
         checks = (
