@@ -81,6 +81,9 @@ class EpisodeOptions:
     warmup_time: float = 0.2
     max_plan_attempts: int = 8
     min_object_points: int = 30
+    resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
+                                         # may keep rolling slowly on a frictionless-rolling floor)
+    max_extra_settle_time: float = 3.0   # s of extra simulation to let it come to rest
 
 
 class EpisodeTools:
@@ -148,13 +151,23 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
     plant_ctx = plant.GetMyContextFromRoot(ctx)
     pictures: dict[str, object] = {}
 
+    def _is_resting() -> bool:
+        v = plant.EvalBodySpatialVelocityInWorld(plant_ctx, station.handles.object_body)
+        return bool(np.linalg.norm(v.translational()) < opts.resting_speed)
+
     def finish(reason: str = "") -> EpisodeResult:
         rec.sim_time_s = float(ctx.get_time())
         X_final = plant.EvalBodyPoseInWorld(plant_ctx, station.handles.object_body).GetAsMatrix4()
         rec.X_WO_final = np.round(X_final, 5).tolist()
         if not reason:
-            v = plant.EvalBodySpatialVelocityInWorld(plant_ctx, station.handles.object_body)
-            resting = np.linalg.norm(v.translational()) < 0.05
+            resting = _is_resting()
+            t_limit = ctx.get_time() + opts.max_extra_settle_time
+            while not resting and ctx.get_time() < t_limit - 1e-9:  # e.g. a can still rolling
+                sim.AdvanceTo(min(ctx.get_time() + 0.25, t_limit))
+                resting = _is_resting()
+            rec.sim_time_s = float(ctx.get_time())
+            X_final = plant.EvalBodyPoseInWorld(plant_ctx, station.handles.object_body).GetAsMatrix4()
+            rec.X_WO_final = np.round(X_final, 5).tolist()
             inside = object_in_bin(scenario, rec.target_bin, X_final)
             rec.success = bool(inside and resting)
             if not inside:

@@ -27,13 +27,14 @@ from fvitgrasp.sim.scenario import BinSpec, Scenario
 class GraspSearchSettings:
     """Settings of the antipodal search (see ``sample_antipodal_grasps``) and the filters."""
 
-    n_seeds: int = 120
-    n_rotations: int = 7
+    n_seeds: int = 80
+    n_rotations: int = 5
     depths: tuple = (0.01, 0.02, 0.03)
     max_roll_deg: float = 60.0
     max_grasps: int = 30
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
+    min_width: float = 0.012           # object extent between the pads (m), see search_grasps
     top_down_weight: float = 0.5
 
 
@@ -146,7 +147,11 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     if K == 0:
         return GraspSearchResult(grasps, np.zeros(0, bool), np.zeros(0),
                                  f"no antipodal grasp on the cloud ({grasps.summary()})")
-    feasible = grasps.top_down >= s.min_top_down
+    # A single camera often sees only one face of the object between the jaws; the
+    # sampler's width is then that face's thickness (millimetres) and its antipodality is
+    # trivially high although nothing is known about the other jaw's contact. Such
+    # one-sided candidates are dropped: every object here is thicker than ``min_width``.
+    feasible = (grasps.top_down >= s.min_top_down) & (grasps.width >= s.min_width)
     clearance = np.full(K, -np.inf)
     idx = np.flatnonzero(feasible)
     if len(idx):
@@ -159,6 +164,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         feasible[idx] = clearance[idx] >= s.clearance
     reason = ""
     if not feasible.any():
-        reason = (f"all {K} antipodal grasps collide with the bins or approach from below "
+        reason = (f"all {K} antipodal grasps collide with the bins, approach from below or "
+                  f"hold only one visible face "
                   f"({grasps.summary()})")
     return GraspSearchResult(grasps, feasible, clearance, reason)

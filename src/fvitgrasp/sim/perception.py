@@ -22,7 +22,7 @@ class CloudSettings:
     """Point-cloud processing: voxel edge (m), neighbours for normals, crop margins (m) from
     the walls and above the floor."""
 
-    voxel_size: float = 0.004
+    voxel_size: float = 0.005
     normal_neighbours: int = 20
     wall_margin: float = 0.008
     floor_margin: float = 0.004

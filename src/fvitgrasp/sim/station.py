@@ -105,6 +105,7 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa),
                          plant.GetFrameByName("body", wsg), X_7G())
 
+    add_ground(plant)
     bins = {}
     for spec in scenario.bins:
         parser.SetAutoRenaming(True)
@@ -124,6 +125,20 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         plant.SetDefaultPositions(iiwa, np.asarray(scenario.iiwa_home, dtype=float))
         plant.SetDefaultPositions(wsg, np.array([-0.5, 0.5]) * scenario.gripper.open_width)
     return SceneHandles(plant, scene_graph, iiwa, wsg, bins, object_instance, body)
+
+
+def add_ground(plant, size: float = 4.0, thickness: float = 0.1) -> None:
+    """A floor at z_W = 0 (the bins stand on it), so a dropped object lands instead of falling
+    for ever."""
+    from pydrake.geometry import Box
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import CoulombFriction
+
+    X = RigidTransform(np.array([0.0, 0.0, -thickness / 2]))
+    shape = Box(size, size, thickness)
+    world = plant.world_body()
+    plant.RegisterCollisionGeometry(world, X, shape, "ground", CoulombFriction(1.0, 1.0))
+    plant.RegisterVisualGeometry(world, X, shape, "ground", np.array([0.55, 0.55, 0.5, 1.0]))
 
 
 def add_renderer(scene_graph, name: str = "vtk", params=None) -> str:

@@ -1,0 +1,197 @@
+"""``fvitgrasp simulate``: simulated bin picking in Drake (one episode or seeded trials).
+
+One episode (``--object NAME --seed S``) prints the outcome and the times and writes its
+pictures and Meshcat replay; ``--trials N`` runs N seeded episodes over the objects (object
+``i % 6``, seed ``i // 6``, so 60 trials are 6 objects x 10 seeds). Both write
+``episodes.json`` (a list of records) and ``summary.json`` (success rate, per object, time
+statistics) into ``--out``; trials also write ``summary.png``. ``episodes.json`` is rewritten
+after every episode, and a rerun with the same ``--out`` skips the episodes already there, so
+an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+OBJECTS_HELP = ("003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustard_bottle, "
+                "009_gelatin_box, 010_potted_meat_can")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "simulate",
+        help="simulated bin picking in Drake (one episode or seeded trials)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--object", default=None,
+                   help=f"object for one episode (default 006_mustard_bottle); one of {OBJECTS_HELP}")
+    p.add_argument("--seed", type=int, default=0, help="seed of the object's random drop (default 0)")
+    p.add_argument("--trials", type=int, default=0,
+                   help="run N seeded episodes over the objects instead of one (default 0: one episode)")
+    p.add_argument("--objects", default=None,
+                   help="comma-separated objects for --trials (default: all six)")
+    p.add_argument("--method", default="geometric", choices=["geometric"],
+                   help="grasp method (default geometric: antipodal search on the cloud)")
+    p.add_argument("--scenario", type=Path, default=None,
+                   help="scenario YAML to start from (default: the built-in layout); "
+                        "--object/--seed override its object and seed")
+    p.add_argument("--out", type=Path, default=Path("sim_out"),
+                   help="output folder for episodes.json, summary.json, pictures (default sim_out)")
+    p.add_argument("--no-pictures", action="store_true",
+                   help="one episode: skip the PNG pictures (default: write them)")
+    p.add_argument("--no-meshcat", action="store_true",
+                   help="one episode: skip the Meshcat HTML replay (default: write it)")
+    p.add_argument("--pictures", action="store_true",
+                   help="trials: also write pictures for every episode (default: off)")
+    p.add_argument("--models", default=None,
+                   help="local drake_models folder (default: $FVITGRASP_DRAKE_MODELS, else Drake downloads it)")
+    p.set_defaults(func=handle)
+
+
+def _scenario(args, object_name: str, seed: int):
+    from fvitgrasp.sim.scenario import Scenario
+
+    if args.scenario is not None:
+        base = Scenario.from_yaml(args.scenario).to_dict()
+        base.update(object=object_name, seed=seed)
+        return Scenario.from_dict(base, source=str(args.scenario))
+    return Scenario(object_name, seed)
+
+
+def _load_done(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}); move it away to start afresh") from None
+    if not isinstance(data, list):
+        raise ValueError(f"{path}: expected a list of episode records, found {type(data).__name__}")
+    return data
+
+
+def handle(args) -> int:
+    import os
+
+    from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object, object_names
+
+    if args.models:
+        check_models_folder(args.models)
+        os.environ[DRAKE_MODELS_ENV] = str(Path(args.models).resolve())
+    if args.trials < 0:
+        raise ValueError(f"--trials must be >= 0, found {args.trials}")
+    if args.object is not None:
+        get_object(args.object)  # unknown names list the known ones
+    if args.trials and args.object is not None:
+        raise ValueError("give either --object (one episode) or --trials N, not both")
+    objects = object_names()
+    if args.objects:
+        objects = [o.strip() for o in args.objects.split(",") if o.strip()]
+        for o in objects:
+            get_object(o)
+
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    episodes_path, summary_path = out / "episodes.json", out / "summary.json"
+
+    if not args.trials:
+        name = args.object or "006_mustard_bottle"
+        scenario = _scenario(args, name, args.seed)
+        scenario.to_yaml(out / "scenario.yaml")
+        opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
+        rec = run_episode(scenario, args.method, options=opts).to_dict()
+        records = [r for r in _load_done(episodes_path)
+                   if (r["object"], r["seed"], r["method"]) != (rec["object"], rec["seed"], rec["method"])]
+        records.append(rec)
+        write_json(episodes_path, records)
+        write_json(summary_path, summarize(records))
+        _print_episode(rec)
+        print(f"wrote {episodes_path}, {summary_path}" + (f" and {len(rec['pictures'])} pictures" if rec["pictures"] else ""))
+        return 0
+
+    from tqdm import tqdm
+
+    plan = [(objects[i % len(objects)], i // len(objects)) for i in range(args.trials)]
+    records = _load_done(episodes_path)
+    done = {(r["object"], r["seed"], r["method"]) for r in records}
+    todo = [(o, s) for o, s in plan if (o, s, args.method) not in done]
+    if len(todo) < len(plan):
+        print(f"resuming: {len(plan) - len(todo)} of {len(plan)} episodes already in {episodes_path}")
+    tools = {}
+    bar = tqdm(todo, desc="episodes", unit="ep")
+    for name, seed in bar:
+        scenario = _scenario(args, name, seed)
+        layout = _layout_key(scenario)
+        if layout not in tools:
+            tools[layout] = EpisodeTools(scenario)
+        opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures)
+        rec = run_episode(scenario, args.method, tools=tools[layout], options=opts).to_dict()
+        records.append(rec)
+        write_json(episodes_path, records)
+        ok = sum(r["success"] for r in records)
+        bar.set_postfix_str(f"{ok}/{len(records)} ok")
+    selected = [r for r in records if (r["object"], r["seed"]) in set(plan) and r["method"] == args.method]
+    summary = summarize(selected)
+    write_json(summary_path, summary)
+    _plot_summary(out / "summary.png", summary, selected)
+    _print_summary(summary)
+    print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
+    return 0
+
+
+def _layout_key(scenario) -> str:
+    d = scenario.to_dict()
+    d.pop("object")
+    d.pop("seed")
+    return json.dumps(d, sort_keys=True)
+
+
+def _print_episode(rec: dict) -> None:
+    outcome = "SUCCESS" if rec["success"] else "FAILURE"
+    print(f"{rec['object']} seed {rec['seed']} ({rec['method']}): {outcome}"
+          + (f": {rec['reason']}" if rec["reason"] else f": object resting in {rec['target_bin']}"))
+    print(f"  perception {rec['t_perception_s']:.3f} s | grasp search {rec['t_grasp_search_s']:.3f} s | "
+          f"motion planning {rec['t_planning_s']:.3f} s | start to plan {rec['t_start_to_plan_s']:.3f} s")
+    print(f"  execution: {rec['sim_time_s']:.2f} s simulated in {rec['t_execution_wall_s']:.2f} s wall; "
+          f"episode wall {rec['t_wall_s']:.2f} s")
+
+
+def _print_summary(summary: dict) -> None:
+    print(f"success rate {summary['success_rate']:.3f} over {summary['n_episodes']} episodes")
+    for name, s in summary["per_object"].items():
+        print(f"  {name:22s} {s['success_rate']:.2f} ({s['n']} episodes)")
+    for key, s in summary["times"].items():
+        print(f"  {key:32s} mean {s['mean']:.3f}  median {s['median']:.3f}  p95 {s['p95']:.3f}  max {s['max']:.3f}")
+
+
+def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fvitgrasp.sim.episode import _atomic_write
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
+    names = list(summary["per_object"])
+    a.bar(range(len(names)), [summary["per_object"][n]["success_rate"] for n in names], color="tab:green")
+    a.set_xticks(range(len(names)), [n.split("_", 1)[1] for n in names], rotation=30, ha="right")
+    a.set_ylim(0, 1.05)
+    a.set_ylabel("success rate")
+    a.set_title(f"success {summary['success_rate']:.2f} over {summary['n_episodes']} episodes")
+    keys = ["t_perception_s", "t_grasp_search_s", "t_planning_s", "t_start_to_plan_s"]
+    b.boxplot([[r[k] for r in records] for k in keys], tick_labels=[k[2:-2] for k in keys])
+    b.set_ylabel("wall time (s)")
+    b.set_title("wall times per episode")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    _atomic_write(path, buf.getvalue())
