@@ -73,7 +73,9 @@ class GraspEvaluation:
     ``reason`` names the first failed check (``""`` when valid, else one of
     ``REJECT_REASONS``); ``score`` is ``-inf`` for rejected candidates. ``width`` is the
     object's extent along ``x_G`` in the contact region (m), ``n_contact`` the number of
-    cloud points there.
+    cloud points there. The contact terms (``antipodality``, ``offcentre``, ``width``,
+    ``n_contact``) are computed only for candidates that pass the emptiness and collision
+    checks and are 0 for the others.
     """
 
     X_WG: np.ndarray
@@ -359,20 +361,36 @@ def evaluate_grasps(
         # swept boxes covers the whole straight approach, not just its two ends.
         hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], obstacles)
 
-        in_contact = inside(contact)
-        count = in_contact.sum(axis=1)
-        cmin = np.where(in_contact, x, np.inf).min(axis=1)
-        cmax = np.where(in_contact, x, -np.inf).max(axis=1)
-        w = np.where(count > 0, np.where(count > 0, cmax, 0.0) - np.where(count > 0, cmin, 0.0), 0.0)
-        left = in_contact & (x <= (cmin + contact_band)[:, None])
-        right = in_contact & (x >= (cmax - contact_band)[:, None])
+        # Contact terms only for the candidates still standing (about half, typically).
+        alive = has_points & ~collides & ~hits_obstacle
+        xa, ya, za, nxa = x[alive], y[alive], z[alive], nx[alive]
+        in_contact = (
+            (ya >= contact[0, 1]) & (ya <= contact[1, 1]) & (za >= contact[0, 2]) & (za <= contact[1, 2])
+            & (xa >= contact[0, 0]) & (xa <= contact[1, 0])
+        )
+        count_a = in_contact.sum(axis=1)
+        some = count_a > 0
+        cmin = np.where(in_contact, xa, np.inf).min(axis=1)
+        cmax = np.where(in_contact, xa, -np.inf).max(axis=1)
+        cmin, cmax = np.where(some, cmin, 0.0), np.where(some, cmax, 0.0)
+        left = in_contact & (xa <= (cmin + contact_band)[:, None])
+        right = in_contact & (xa >= (cmax - contact_band)[:, None])
         # Outward normals at the left jaw must face it (-x_G), at the right jaw +x_G: one
         # visible face seen from both jaws' bands (a thin sliver) scores for one jaw only.
-        faces_left = np.minimum(nx, 0) ** 2 * weight[None, :]
-        faces_right = np.maximum(nx, 0) ** 2 * weight[None, :]
+        faces_left = np.minimum(nxa, 0) ** 2 * weight[None, :]
+        faces_right = np.maximum(nxa, 0) ** 2 * weight[None, :]
         a_left = np.where(left, faces_left, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
         a_right = np.where(right, faces_right, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
-        zmean = np.where(in_contact, z, 0).sum(axis=1, dtype=float) / np.maximum(count, 1)
+        zmean = np.where(in_contact, za, 0).sum(axis=1, dtype=float) / np.maximum(count_a, 1)
+
+        count = np.zeros(len(R), dtype=int)
+        w = np.zeros(len(R))
+        anti = np.zeros(len(R))
+        off = np.zeros(len(R))
+        count[alive] = count_a
+        w[alive] = cmax - cmin
+        anti[alive] = 0.5 * (a_left + a_right)
+        off[alive] = np.abs(zmean) / finger_half_z
 
         checks = (
             ~has_points,
@@ -385,9 +403,9 @@ def evaluate_grasps(
         for i in reversed(range(len(checks))):  # first failing check wins
             code[checks[i]] = i
         reason_code[sl] = code
-        antipodality[sl] = 0.5 * (a_left + a_right)
+        antipodality[sl] = anti
         width[sl] = w
-        offcentre[sl] = np.abs(zmean) / finger_half_z
+        offcentre[sl] = off
         n_contact[sl] = count
 
     top_down = -X_WG[:, 2, 1]  # y_G . (-z_W)
