@@ -24,12 +24,12 @@ all candidates are checked at once:
    extreme there), counting only normals that face that jaw (``n_i . x_G < 0`` at the left
    jaw, ``> 0`` at the right one; normals oriented towards the camera point out of the
    material): 1 when both jaws press on surfaces perpendicular to the closing axis, at most
-   0.5 when only one jaw's surface is seen, as with a single camera. PCA normals on an edge bisect its two faces and so
-   look antipodal to a closing axis across the edge; when the caller passes each point's
-   surface variation (``pointcloud.estimate_normals_and_curvature``), the weight
-   ``w_i`` (1 below ``max_curvature / 2``, linearly down to 0 at ``max_curvature``)
-   discounts them, and seeds are
-   drawn only where ``w_i > 0``; without it every ``w_i = 1``;
+   0.5 when only one jaw's surface is seen, as with a single camera. PCA normals on an edge
+   bisect its two faces and so look antipodal to a closing axis across the edge; when the
+   caller passes each point's surface variation
+   (``pointcloud.estimate_normals_and_curvature``), the weight ``w_i`` (1 below
+   ``max_curvature / 2``, linearly down to 0 at ``max_curvature``) discounts them, and seeds
+   are drawn only where ``w_i > 0``; without it every ``w_i = 1``.
    ``top_down = y_G . (-z_W)`` prefers approaching from above; ``offcentre`` is the
    contact points' mean |z_G| offset from the fingers' mid-plane relative to half the
    finger width.
@@ -283,9 +283,12 @@ def evaluate_grasps(
     with unit normals ``n_W`` (both (N, 3) in W); see the module docstring for the checks
     and the score. ``obstacles_W`` (M, 2, 3) are world boxes ``[lo, hi]`` the gripper must
     not touch. ``curvature`` (N,) is the optional surface variation that discounts edge
-    normals (see the module docstring). With ``recentre`` the poses are first shifted along ``x_G`` to centre the
-    points between the jaws (returned in the result's ``X_WG``). Candidates are processed
-    in chunks of about ``max_chunk_elements`` candidate-point pairs to bound memory.
+    normals (see the module docstring). With ``recentre`` the poses are first shifted along
+    ``x_G`` to centre the points between the jaws (returned in the result's ``X_WG``).
+    ``approach_distance`` (m) sweeps the gripper's boxes back along ``-y_G`` for both the
+    cloud and the obstacle checks (the straight final approach from the pre-grasp pose).
+    Candidates are processed in chunks of about ``max_chunk_elements`` candidate-point
+    pairs to bound memory.
     """
     p_W = _as_cloud(p_W, "p_W")
     n_W = _as_cloud(n_W, "n_W")
@@ -296,6 +299,11 @@ def evaluate_grasps(
         X_WG = X_WG[None]
     if X_WG.ndim != 3 or X_WG.shape[1:] != (4, 4):
         raise ValueError(f"X_WG must be (C, 4, 4) poses, found shape {np.shape(X_WG)}")
+    R_all = X_WG[:, :3, :3]
+    err = np.abs(np.einsum("cji,cjk->cik", R_all, R_all) - np.eye(3)).max(axis=(1, 2))
+    if len(X_WG) and (err.max() > 1e-6 or np.any(np.linalg.det(R_all) < 0)):
+        bad = int(np.argmax(err)) if err.max() > 1e-6 else int(np.flatnonzero(np.linalg.det(R_all) < 0)[0])
+        raise ValueError(f"X_WG[{bad}] does not hold a rotation (R^T R - I up to {err[bad]:.2e}, or det < 0)")
     if len(p_W) == 0:
         raise ValueError("the point cloud is empty: nothing to grasp")
     if approach_distance < 0:
@@ -334,7 +342,7 @@ def evaluate_grasps(
 
         # Box tests factor into per-axis slabs; the y and z slabs are shared by several
         # boxes and do not change when recentring moves the pose along x_G.
-        slabs: dict[tuple[int, float, float], np.ndarray] = {}
+        slabs: dict[tuple[float, ...], np.ndarray] = {}
 
         def yz(box: np.ndarray) -> np.ndarray:
             key = (float(box[0, 1]), float(box[1, 1]), float(box[0, 2]), float(box[1, 2]))
