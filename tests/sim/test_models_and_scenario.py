@@ -1,0 +1,123 @@
+"""Model catalogue, package map and scenario YAML: the bad-input paths and the round trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from fvitgrasp.sim.models import (
+    DRAKE_MODELS_ENV,
+    check_models_folder,
+    get_object,
+    object_names,
+    required_files,
+)
+from fvitgrasp.sim.scenario import CameraSpec, Pose, Scenario, ScenarioError
+
+pytestmark = pytest.mark.sim
+
+
+def test_catalogue_has_the_six_ycb_objects():
+    assert object_names() == ["003_cracker_box", "004_sugar_box", "005_tomato_soup_can",
+                              "006_mustard_bottle", "009_gelatin_box", "010_potted_meat_can"]
+    assert get_object("006_mustard_bottle").body == "base_link_mustard"
+
+
+def test_unknown_object_lists_the_known_ones():
+    with pytest.raises(ValueError) as err:
+        get_object("007_tuna_can")
+    msg = str(err.value)
+    assert "007_tuna_can" in msg
+    for name in object_names():
+        assert name in msg
+    with pytest.raises(ValueError, match="known objects: 003_cracker_box"):
+        Scenario("banana", 0)
+
+
+def test_missing_models_folder_names_the_file(tmp_path):
+    missing = tmp_path / "nope"
+    with pytest.raises(FileNotFoundError, match=str(missing / "package.xml")):
+        check_models_folder(missing)
+
+
+def test_incomplete_models_folder_names_the_missing_file(tmp_path, drake_models_dir):
+    (tmp_path / "package.xml").write_text((drake_models_dir / "package.xml").read_text())
+    with pytest.raises(FileNotFoundError) as err:
+        check_models_folder(tmp_path)
+    first_model = required_files()[1]
+    assert str(tmp_path / first_model) in str(err.value)
+    assert DRAKE_MODELS_ENV in str(err.value)
+
+
+def test_complete_models_folder_passes(drake_models_dir):
+    assert check_models_folder(drake_models_dir) == drake_models_dir
+
+
+def test_package_map_points_at_local_folder(drake_models, monkeypatch):
+    from pydrake.multibody.parsing import PackageMap
+
+    from fvitgrasp.sim.models import configure_package_map
+
+    pm = configure_package_map(PackageMap())
+    assert pm.GetPath("drake_models").rstrip("/") == str(drake_models.resolve())
+    monkeypatch.setenv(DRAKE_MODELS_ENV, "/definitely/not/here")
+    with pytest.raises(FileNotFoundError, match="/definitely/not/here"):
+        configure_package_map(PackageMap())
+
+
+def test_scenario_yaml_round_trip(tmp_path):
+    sc = Scenario("009_gelatin_box", 7, time_step=0.002)
+    sc.drop.height = 0.2
+    path = tmp_path / "scenario.yaml"
+    sc.to_yaml(path)
+    back = Scenario.from_yaml(path)
+    assert back == sc
+    assert back.cameras[0].width == 640 and back.cameras[0].height == 480
+    assert back.drop.height == 0.2
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda d: d["cameras"][1].update(fovy=30), r"scenario\.cameras\[1\]: unknown key 'fovy'"),
+        (lambda d: d.pop("seed"), r"missing required key 'seed'"),
+        (lambda d: d["drop"].update(height="high"), r"scenario\.drop\.height: expected a number"),
+        (lambda d: d["bins"][0]["pose"].pop("xyz"), r"bins\[0\]\.pose: missing required key 'xyz'"),
+        (lambda d: d.update(object="banana"), r"unknown object 'banana'"),
+    ],
+)
+def test_scenario_bad_keys_name_the_path(edit, match):
+    data = yaml.safe_load(Scenario("004_sugar_box", 1).to_yaml())
+    edit(data)
+    with pytest.raises(ValueError, match=match):
+        Scenario.from_dict(data)
+
+
+def test_scenario_file_errors_name_the_file(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("object: 004_sugar_box\nseed: 1\ntimestep: 0.001\n")
+    with pytest.raises(ScenarioError, match=r"bad\.yaml: unknown key 'timestep'"):
+        Scenario.from_yaml(path)
+    with pytest.raises(FileNotFoundError, match="missing.yaml"):
+        Scenario.from_yaml(tmp_path / "missing.yaml")
+
+
+def test_camera_looks_at_its_target():
+    cam = CameraSpec("c", [1.0, 0.0, 0.8], [0.5, 0.2, 0.0])
+    X = cam.X_WC()
+    R = X[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) > 0
+    ray = np.array(cam.target) - np.array(cam.position)
+    np.testing.assert_allclose(R[:, 2], ray / np.linalg.norm(ray), atol=1e-12)
+    assert R[2, 1] < 0  # image "down" (+y_C) points downwards in the world
+    assert abs(cam.focal_length() - 240 / np.tan(np.deg2rad(22.5))) < 1e-9
+
+
+def test_pose_matrix_matches_drake_rpy(pydrake):
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    pose = Pose([0.1, -0.2, 0.3], [10.0, -20.0, 75.0])
+    X_drake = RigidTransform(RollPitchYaw(np.deg2rad(pose.rpy_deg)), pose.xyz).GetAsMatrix4()
+    np.testing.assert_allclose(pose.matrix(), X_drake, atol=1e-12)

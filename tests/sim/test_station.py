@@ -1,0 +1,127 @@
+"""The station builds from the local models, its cameras render, perception finds the object,
+and the Drake-side checks (gripper clearance, IK) answer as geometry says they must."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fvitgrasp.sim.scenario import Scenario
+
+pytestmark = pytest.mark.sim
+
+OBJECT, SEED = "006_mustard_bottle", 3
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return Scenario(OBJECT, SEED)
+
+
+@pytest.fixture(scope="module")
+def settled(drake_models, scenario):
+    from fvitgrasp.sim.station import settle_object
+
+    return settle_object(scenario)
+
+
+@pytest.fixture(scope="module")
+def running_station(drake_models, scenario, settled):
+    from pydrake.systems.analysis import Simulator
+
+    from fvitgrasp.sim.station import build_station
+
+    station = build_station(scenario, settled, include_picture=False)
+    sim = Simulator(station.diagram)
+    sim.AdvanceTo(0.2)
+    return station, sim
+
+
+def test_drop_is_seeded_and_lands_in_the_first_bin(drake_models, scenario, settled):
+    from fvitgrasp.sim.episode import object_in_bin
+    from fvitgrasp.sim.station import random_drop_pose
+
+    a = random_drop_pose(scenario, np.random.default_rng(5))
+    b = random_drop_pose(scenario, np.random.default_rng(5))
+    c = random_drop_pose(scenario, np.random.default_rng(6))
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    np.testing.assert_allclose(a[:3, :3].T @ a[:3, :3], np.eye(3), atol=1e-12)
+    assert object_in_bin(scenario, "bin1", settled)
+    assert not object_in_bin(scenario, "bin2", settled)
+
+
+def test_station_renders_both_cameras(running_station, scenario):
+    from fvitgrasp.sim.perception import render
+
+    station, sim = running_station
+    ctx = sim.get_context()
+    for cam in scenario.cameras:
+        rgb, depth = render(station, ctx, cam.name)
+        assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8
+        assert depth.shape == (480, 640)
+        valid = np.isfinite(depth) & (depth > 0)
+        assert valid.mean() > 0.9
+        # the camera sees the bin floor about a camera height away, walls nearer
+        assert 0.4 < np.median(depth[valid]) < 1.2
+        assert depth[valid].std() > 0.02
+        assert rgb.reshape(-1, 3).std(axis=0).max() > 10
+
+
+def test_perception_sees_the_object_only_in_its_bin(running_station, settled):
+    from fvitgrasp.sim.perception import observe_bin
+
+    station, sim = running_station
+    obs1 = observe_bin(station, sim.get_context(), "bin1")
+    obs2 = observe_bin(station, sim.get_context(), "bin2")
+    assert len(obs1.p_W) > 200
+    assert len(obs2.p_W) == 0
+    # the cloud lies around the object's pose, above the floor, with unit normals
+    assert np.linalg.norm(obs1.p_W[:, :2].mean(axis=0) - settled[:2, 3]) < 0.06
+    assert obs1.p_W[:, 2].min() > 0.015
+    np.testing.assert_allclose(np.linalg.norm(obs1.n_W, axis=1), 1.0, atol=1e-9)
+    # normals face the camera
+    to_cam = obs1.X_WC[:3, 3] - obs1.p_W
+    assert np.all(np.einsum("ni,ni->n", obs1.n_W, to_cam) >= 0)
+    # the object is visible in the RGB image: its pixels differ from the empty bin's image
+    assert np.abs(obs1.rgb.astype(int) - obs2.rgb.astype(int)).sum(axis=2).max() > 100
+
+
+def test_gripper_clearance_check(drake_models, scenario):
+    from fvitgrasp.sim.grasping import GripperCollisionChecker
+
+    checker = GripperCollisionChecker(scenario)
+    bin1 = scenario.bin("bin1").X_WB()
+    down = np.eye(4)
+    down[:3, :3] = np.column_stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]])  # fingers (+y_G) down
+    high = down.copy()
+    high[:3, 3] = bin1[:3, 3] + [0, 0, 0.6]
+    in_floor = down.copy()
+    in_floor[:3, 3] = bin1[:3, 3] + [0, 0, 0.1]  # finger tips (0.118 below G) in the floor
+    # open fingers closing along x_W straddle the 15 mm wall at x_B = 0.2025: no contact
+    straddle = down.copy()
+    straddle[:3, 3] = bin1[:3, 3] + [0.2025, 0, 0.25]
+    # the same place with the closing axis along y_W puts both fingers into the wall
+    on_wall = straddle.copy()
+    on_wall[:3, :3] = np.column_stack([[0, 1, 0], [0, 0, -1], [-1, 0, 0]])
+    c = checker.clearance(np.stack([high, in_floor, straddle, on_wall]), max_distance=0.02)
+    assert c[0] == pytest.approx(0.02)
+    assert c[1] < 0
+    assert 0 < c[2] < 0.01
+    assert c[3] < 0
+
+
+def test_ik_reaches_a_reachable_pose_and_rejects_an_unreachable_one(drake_models, scenario):
+    from fvitgrasp.sim.planner import MotionPlanner
+
+    planner = MotionPlanner(scenario)
+    home = np.array(scenario.iiwa_home)
+    target = planner.X_WG(home + np.array([0.3, 0.2, 0.0, 0.2, 0.0, -0.2, 0.3]))
+    q = planner.solve_ik(target, home)
+    assert q is not None
+    X = planner.X_WG(q)
+    assert np.linalg.norm(X[:3, 3] - target[:3, 3]) < 0.004
+    assert np.all(q >= planner.q_lower - 1e-6) and np.all(q <= planner.q_upper + 1e-6)
+    far = target.copy()
+    far[:3, 3] = [2.0, 0.0, 0.5]
+    assert planner.solve_ik(far, home) is None
