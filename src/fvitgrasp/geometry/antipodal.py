@@ -15,8 +15,8 @@ all candidates are checked at once:
    the same time.
 3. **Reject** a candidate when a cloud point lies inside a finger (fully open) or the palm,
    optionally swept back along ``-y_G`` by ``approach_distance`` (the last stretch of the
-   approach); when one of its boxes overlaps a world obstacle box (bin floor, walls: exact
-   separating-axis test); when the pads' contact region holds fewer than
+   approach); when one of those boxes overlaps a world obstacle box (bin floor, walls:
+   exact separating-axis test, checked first because it is cheap); when the pads' contact region holds fewer than
    ``min_contact_points`` points; or when the object there is thinner than the closed pads.
 4. **Score** ``antipodality + top_down_weight * top_down - offcentre_weight * offcentre``:
    ``antipodality`` is the mean over the two jaws of the mean ``w_i (n_i . x_G)^2`` of the
@@ -58,8 +58,8 @@ __all__ = [
 #: Why a candidate was rejected, in the order the checks are reported (first failing wins).
 REJECT_REASONS = (
     "empty_closing_region",
-    "cloud_collision",
     "obstacle_collision",
+    "cloud_collision",
     "too_few_contacts",
     "too_thin",
 )
@@ -236,6 +236,16 @@ def antipodal_candidate_frames(
 # evaluation
 
 
+def _box_mask(x, y, z, box: np.ndarray, slabs: dict) -> np.ndarray:
+    """(c, N) mask of the points inside ``box`` ``[lo, hi]`` (coordinates in G, one row per
+    candidate). Box tests factor into per-axis slabs: the y-z part is cached in ``slabs``
+    because several boxes share it (both fingers; the closing and finger regions)."""
+    key = (float(box[0, 1]), float(box[1, 1]), float(box[0, 2]), float(box[1, 2]))
+    if key not in slabs:
+        slabs[key] = (y >= key[0]) & (y <= key[1]) & (z >= key[2]) & (z <= key[3])
+    return slabs[key] & (x >= box[0, 0]) & (x <= box[1, 0])
+
+
 def _boxes_overlap_obstacles(
     boxes_G: np.ndarray, R_WG: np.ndarray, p_WG: np.ndarray, obstacles_W: np.ndarray
 ) -> np.ndarray:
@@ -326,34 +336,24 @@ def evaluate_grasps(
     n_contact = np.zeros(C, dtype=int)
     chunk = max(1, int(max_chunk_elements) // N)
 
-    p32 = p_W.astype(np.float32)
-    n32 = n_W.astype(np.float32)
+    p32T = np.ascontiguousarray(p_W.T, dtype=np.float32)
+    n32T = np.ascontiguousarray(n_W.T, dtype=np.float32)
     for start in range(0, C, chunk):
         sl = slice(start, min(C, start + chunk))
         R = X_WG[sl, :3, :3]
         t = X_WG[sl, :3, 3]
         # Cloud in each candidate's frame, p_G = R_WG^T (p_W - p_WG), in float32 (0.1 um
         # rounding at metre scale) to halve the memory traffic of the (c, N) masks below.
+        # One (c, 3) x (3, N) product per axis keeps each coordinate contiguous in memory;
+        # einsum rather than BLAS matmul, whose threads only contend on these thin products.
         R32 = R.astype(np.float32)
-        P = p32 @ R32 - np.einsum("cj,cji->ci", t, R).astype(np.float32)[:, None, :]  # (c, N, 3)
-        y, z = P[..., 1], P[..., 2]
-        x = P[..., 0]
-        nx = np.einsum("cj,nj->cn", R32[:, :, 0], n32)  # normals' component along x_G
+        t_G = np.einsum("cj,cji->ci", t, R).astype(np.float32)  # p_WG in G axes
+        x = np.einsum("cj,jn->cn", R32[:, :, 0], p32T) - t_G[:, 0:1]  # (c, N)
+        y = np.einsum("cj,jn->cn", R32[:, :, 1], p32T) - t_G[:, 1:2]
+        z = np.einsum("cj,jn->cn", R32[:, :, 2], p32T) - t_G[:, 2:3]
+        nx = np.einsum("cj,jn->cn", R32[:, :, 0], n32T)  # normals' component along x_G
 
-        # Box tests factor into per-axis slabs; the y and z slabs are shared by several
-        # boxes and do not change when recentring moves the pose along x_G.
-        slabs: dict[tuple[float, ...], np.ndarray] = {}
-
-        def yz(box: np.ndarray) -> np.ndarray:
-            key = (float(box[0, 1]), float(box[1, 1]), float(box[0, 2]), float(box[1, 2]))
-            if key not in slabs:
-                slabs[key] = (y >= key[0]) & (y <= key[1]) & (z >= key[2]) & (z <= key[3])
-            return slabs[key]
-
-        def inside(box: np.ndarray) -> np.ndarray:
-            return yz(box) & (x >= box[0, 0]) & (x <= box[1, 0])
-
-        in_closing = inside(closing)
+        in_closing = _box_mask(x, y, z, closing, {})
         has_points = in_closing.any(axis=1)
         if recentre:
             xmin = np.where(in_closing, x, np.inf).min(axis=1)
@@ -362,34 +362,38 @@ def evaluate_grasps(
             x = x - shift.astype(np.float32)[:, None]
             out_X[sl, :3, 3] = t + shift[:, None] * R[:, :, 0]
 
-        collides = np.zeros(len(R), dtype=bool)
-        for box in swept:
-            collides |= inside(box).any(axis=1)
         # A box translated along its own y axis sweeps exactly a longer box: checking the
         # swept boxes covers the whole straight approach, not just its two ends.
         hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], obstacles)
 
-        # Contact terms only for the candidates still standing (about half, typically).
-        alive = has_points & ~collides & ~hits_obstacle
-        xa, ya, za, nxa = x[alive], y[alive], z[alive], nx[alive]
-        in_contact = (
-            (ya >= contact[0, 1]) & (ya <= contact[1, 1]) & (za >= contact[0, 2]) & (za <= contact[1, 2])
-            & (xa >= contact[0, 0]) & (xa <= contact[1, 0])
-        )
+        # Each further stage only looks at the candidates the previous one kept.
+        rows = np.flatnonzero(has_points & ~hits_obstacle)
+        x, y, z, nx = x[rows], y[rows], z[rows], nx[rows]
+        slabs: dict[tuple[float, ...], np.ndarray] = {}
+        hit = np.zeros(len(rows), dtype=bool)
+        for box in swept:
+            hit |= _box_mask(x, y, z, box, slabs).any(axis=1)
+        collides = np.zeros(len(R), dtype=bool)
+        collides[rows] = hit
+
+        keep = ~hit
+        alive = rows[keep]
+        x, y, z, nx = x[keep], y[keep], z[keep], nx[keep]
+        in_contact = _box_mask(x, y, z, contact, {})
         count_a = in_contact.sum(axis=1)
         some = count_a > 0
-        cmin = np.where(in_contact, xa, np.inf).min(axis=1)
-        cmax = np.where(in_contact, xa, -np.inf).max(axis=1)
+        cmin = np.where(in_contact, x, np.inf).min(axis=1)
+        cmax = np.where(in_contact, x, -np.inf).max(axis=1)
         cmin, cmax = np.where(some, cmin, 0.0), np.where(some, cmax, 0.0)
-        left = in_contact & (xa <= (cmin + contact_band)[:, None])
-        right = in_contact & (xa >= (cmax - contact_band)[:, None])
+        left = in_contact & (x <= (cmin + contact_band)[:, None])
+        right = in_contact & (x >= (cmax - contact_band)[:, None])
         # Outward normals at the left jaw must face it (-x_G), at the right jaw +x_G: one
         # visible face seen from both jaws' bands (a thin sliver) scores for one jaw only.
-        faces_left = np.minimum(nxa, 0) ** 2 * weight[None, :]
-        faces_right = np.maximum(nxa, 0) ** 2 * weight[None, :]
+        faces_left = np.minimum(nx, 0) ** 2 * weight[None, :]
+        faces_right = np.maximum(nx, 0) ** 2 * weight[None, :]
         a_left = np.where(left, faces_left, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
         a_right = np.where(right, faces_right, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
-        zmean = np.where(in_contact, za, 0).sum(axis=1, dtype=float) / np.maximum(count_a, 1)
+        zmean = np.where(in_contact, z, 0).sum(axis=1, dtype=float) / np.maximum(count_a, 1)
 
         count = np.zeros(len(R), dtype=int)
         w = np.zeros(len(R))
@@ -402,8 +406,8 @@ def evaluate_grasps(
 
         checks = (
             ~has_points,
-            collides,
             hits_obstacle,
+            collides,
             count < min_contact_points,
             w < gripper.pad_gap(0.0),
         )
