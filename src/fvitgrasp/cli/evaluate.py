@@ -1,0 +1,78 @@
+"""``fvitgrasp evaluate``: rectangle-metric accuracy of a trained checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+
+DESCRIPTION = """\
+Score a checkpoint with the Cornell rectangle metric (a prediction is correct when some
+positive rectangle has an angle difference < 30 deg and an IoU > 0.25 with it), on the
+deterministic centre crop the model was trained with. Prints the accuracy; writes a JSON
+report (--out) with per-image results and, with --figures, example grids (ground truth
+green, prediction red) of successes and failures.
+
+--split image|object scores the held-out fold (by default the fold recorded in the
+checkpoint); --split kfold takes one checkpoint per fold (several paths, or a folder of
+fold*/best.safetensors from `fvitgrasp train --fold all`) and reports the mean over folds;
+--split all scores every scene.
+"""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "evaluate",
+        help="rectangle-metric accuracy of a checkpoint on a Cornell-layout dataset",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("checkpoint", nargs="+", metavar="CHECKPOINT",
+                   help="a .safetensors checkpoint (several, or a folder of fold*/, for --split kfold)")
+    p.add_argument("--dataset", required=True, metavar="ROOT", help="dataset folder in the Cornell layout")
+    p.add_argument("--split", choices=("image", "object", "kfold", "all"), default=None,
+                   help="which scenes to score (default: the split recorded in the checkpoint)")
+    p.add_argument("--fold", type=int, default=None,
+                   help="held-out fold for --split image|object (default: the checkpoint's fold)")
+    p.add_argument("--folds", type=int, default=None, help="number of folds (default: the checkpoint's)")
+    p.add_argument("--split-seed", type=int, default=None, help="fold-assignment seed (default: the checkpoint's)")
+    p.add_argument("--object-ids", default=None, metavar="PATH",
+                   help="Cornell object-id table for object-wise splits (default: none)")
+    p.add_argument("--batch-size", type=int, default=16, help="images per forward pass (default: 16)")
+    p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    p.add_argument("--out", default=None, metavar="REPORT.json", help="write the JSON report here (default: none)")
+    p.add_argument("--figures", default=None, metavar="DIR",
+                   help="write successes.png / failures.png example grids here (default: none)")
+    p.add_argument("--n-figures", type=int, default=8, help="tiles per grid (default: 8)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    from fvitgrasp.evaluation.evaluate import evaluate, write_report
+
+    checkpoint = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
+    report = evaluate(
+        checkpoint,
+        args.dataset,
+        split=args.split,
+        fold=args.fold,
+        folds=args.folds,
+        split_seed=args.split_seed,
+        object_ids=args.object_ids,
+        batch_size=args.batch_size,
+        device=args.device,
+        figures_dir=args.figures,
+        n_figures=args.n_figures,
+        progress=not args.no_progress,
+    )
+    for fold in report["folds"]:
+        if len(report["folds"]) > 1:
+            print(f"fold {fold['fold']}: accuracy {fold['accuracy']:.4f} "
+                  f"({fold['n_success']}/{fold['n_images']})")
+    spread = f" +- {report['accuracy_std']:.4f} over {len(report['folds'])} folds" if len(report["folds"]) > 1 else ""
+    print(f"split {report['split']}: accuracy {report['accuracy']:.4f}{spread} "
+          f"({report['n_success']}/{report['n_images']} images)")
+    if args.out:
+        print(f"report: {write_report(report, args.out)}")
+    for path in report["figures"]:
+        print(f"figure: {path}")
+    return 0

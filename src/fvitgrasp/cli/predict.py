@@ -1,0 +1,74 @@
+"""``fvitgrasp predict``: the grasp rectangle of one image, printed and drawn."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "predict",
+        help="predict the grasp rectangle of one RGB image",
+        description="Run a trained checkpoint on one RGB image (PNG / JPEG): prints the "
+        "rectangle (cx, cy, theta in degrees, w, h, in the image's pixels) and, with --out, "
+        "writes the image with the rectangle drawn in red (closing edges darker).",
+    )
+    p.add_argument("checkpoint", metavar="CHECKPOINT", help="a .safetensors checkpoint written by train")
+    p.add_argument("image", metavar="IMAGE", help="RGB image file")
+    p.add_argument("--out", default=None, metavar="X.png", help="write the drawn image here (default: none)")
+    p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    p.add_argument("--json", action="store_true", help="print the rectangle as JSON instead of text")
+    p.set_defaults(func=handle)
+
+
+def load_rgb(path) -> "np.ndarray":  # noqa: F821
+    """An image file as (H, W, 3) uint8 RGB (grey / RGBA / palette images are converted)."""
+    from pathlib import Path
+
+    import numpy as np
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image {path} does not exist")
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img.convert("RGB"))
+    except (UnidentifiedImageError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable image ({exc})") from None
+
+
+def handle(args: argparse.Namespace) -> int:
+    import json
+    import math
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from PIL import Image
+
+    from fvitgrasp.data.draw import draw_rects
+    from fvitgrasp.inference import GraspDetector
+
+    rgb = load_rgb(args.image)
+    detector = GraspDetector.from_checkpoint(args.checkpoint, device=args.device)
+    rect = detector.predict(rgb)
+    cx, cy, theta, w, h = (float(v) for v in rect.array[0])
+    if args.json:
+        print(json.dumps({"cx": cx, "cy": cy, "theta": theta, "w": w, "h": h}))
+    else:
+        print(f"grasp: cx={cx:.1f} cy={cy:.1f} theta={math.degrees(theta):.1f}deg w={w:.1f} h={h:.1f}")
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        drawn = draw_rects(rgb, rect, color=(230, 0, 0), thickness=2)
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix or ".png")
+        os.close(fd)
+        try:
+            Image.fromarray(drawn).save(tmp)
+            os.replace(tmp, out)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        print(f"drawn: {out}")
+    return 0

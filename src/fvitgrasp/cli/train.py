@@ -1,0 +1,178 @@
+"""``fvitgrasp train``: fit a grasp detector on a Cornell-layout dataset."""
+
+from __future__ import annotations
+
+import argparse
+
+from fvitgrasp.training.config import HEAD_TYPES, LOSSES, SPLIT_MODES, AugmentConfig, TrainConfig
+
+DESCRIPTION = """\
+Train a grasp-rectangle detector (FViT-Grasp: LITv2 backbone + regression head) on a dataset
+in the Cornell layout, with the Cornell protocol: k-fold cross-validation (image-wise or
+object-wise), one random positive rectangle per image per epoch, random joint
+augmentation, validation with the rectangle metric on un-augmented centre crops.
+
+Writes OUT/best.safetensors and OUT/last.safetensors (+ .json config), Lightning state in
+OUT/lightning/ for --resume, and CSV logs in OUT/logs/. With --fold all, every fold is
+trained into OUT/fold<K>/ (what `fvitgrasp evaluate OUT --split kfold` reads).
+"""
+
+
+def _fold(text: str) -> int | str:
+    if text == "all":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--fold must be an integer or 'all', found {text!r}") from None
+
+
+def register(subparsers) -> None:
+    defaults = TrainConfig(dataset="", out="")
+    aug = AugmentConfig()
+    p = subparsers.add_parser(
+        "train",
+        help="train a grasp detector on a Cornell-layout dataset",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--dataset", required=True, metavar="ROOT",
+                   help="dataset folder in the Cornell layout (flat or numbered sub-folders)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder for checkpoints and logs")
+    g = p.add_argument_group("model")
+    g.add_argument("--model", default=defaults.model,
+                   help=f"registered model name (default: {defaults.model}; see models.registry)")
+    g.add_argument("--head", choices=HEAD_TYPES, default=defaults.head,
+                   help="head / target encoding: rect (x, y, theta, w, h), rect_cossin "
+                   f"(cos 2theta, sin 2theta), polygon (4 corners) (default: {defaults.head})")
+    g.add_argument("--img-size", type=int, default=defaults.img_size,
+                   help=f"square model input side in pixels, a multiple of 32 (default: {defaults.img_size})")
+    g.add_argument("--crop-size", type=int, default=defaults.crop_size,
+                   help="side of the square centre crop of the scene that is resized to the input, "
+                   f"in scene pixels (default: {defaults.crop_size})")
+    g.add_argument("--pretrained", default=None, metavar="PATH",
+                   help="official LITv2 ImageNet checkpoint (litv2_s.pth) to initialise the "
+                   "backbone (default: train from scratch)")
+    g = p.add_argument_group("protocol")
+    g.add_argument("--split", choices=SPLIT_MODES, default=defaults.split,
+                   help=f"cross-validation split: image-wise or object-wise (default: {defaults.split})")
+    g.add_argument("--fold", type=_fold, default=defaults.fold,
+                   help=f"held-out fold index, or 'all' to train every fold (default: {defaults.fold})")
+    g.add_argument("--folds", type=int, default=defaults.folds,
+                   help=f"number of cross-validation folds (default: {defaults.folds})")
+    g.add_argument("--split-seed", type=int, default=defaults.split_seed,
+                   help=f"seed of the fold assignment (default: {defaults.split_seed})")
+    g.add_argument("--object-ids", default=None, metavar="PATH",
+                   help="Cornell object-id table for --split object (default: contiguous "
+                   "blocks of scenes stand in for objects)")
+    g.add_argument("--positive", choices=("random", "first"), default=defaults.positive,
+                   help="which positive rectangle a training image yields: a random one per "
+                   f"epoch (Cornell protocol) or always the first (default: {defaults.positive})")
+    g.add_argument("--no-augment", action="store_true",
+                   help="train on the deterministic centre crop (default: random rotation, "
+                   f"translation, zoom: +-{aug.max_rotation_deg:g} deg, "
+                   f"+-{aug.max_translation_px:g} px, {aug.zoom_range})")
+    g = p.add_argument_group("optimisation")
+    g.add_argument("--epochs", type=int, default=None,
+                   help=f"epochs (default: {defaults.epochs}, or unlimited when --max-steps is given)")
+    g.add_argument("--max-steps", type=int, default=defaults.max_steps,
+                   help="stop after this many optimiser steps (default: -1, no limit)")
+    g.add_argument("--batch-size", type=int, default=defaults.batch_size,
+                   help=f"batch size per device (default: {defaults.batch_size})")
+    g.add_argument("--lr", type=float, default=defaults.lr,
+                   help=f"AdamW peak learning rate (default: {defaults.lr:g})")
+    g.add_argument("--weight-decay", type=float, default=defaults.weight_decay,
+                   help=f"AdamW weight decay, not applied to biases / norms (default: {defaults.weight_decay:g})")
+    g.add_argument("--warmup-steps", type=int, default=defaults.warmup_steps,
+                   help=f"linear warm-up steps before the cosine decay (default: {defaults.warmup_steps})")
+    g.add_argument("--loss", choices=LOSSES, default=defaults.loss,
+                   help=f"regression loss on the normalised targets (default: {defaults.loss})")
+    g.add_argument("--seed", type=int, default=defaults.seed,
+                   help=f"seed of initialisation, sampling and augmentation (default: {defaults.seed})")
+    g = p.add_argument_group("trainer")
+    g.add_argument("--precision", choices=("32-true", "bf16-mixed", "16-mixed", "mixed"),
+                   default=defaults.precision,
+                   help="numeric precision; 'mixed' = bf16-mixed on CPU, 16-mixed on GPU "
+                   f"(default: {defaults.precision})")
+    g.add_argument("--accelerator", default=defaults.accelerator,
+                   help=f"cpu, gpu, cuda, mps or auto (default: {defaults.accelerator})")
+    g.add_argument("--devices", default=defaults.devices,
+                   help=f"devices per node: a count, a list '0,1' or auto (default: {defaults.devices})")
+    g.add_argument("--strategy", default=defaults.strategy,
+                   help=f"Lightning strategy, e.g. ddp, ddp_spawn, fsdp (default: {defaults.strategy})")
+    g.add_argument("--num-nodes", type=int, default=defaults.num_nodes,
+                   help=f"number of nodes for multi-node DDP (default: {defaults.num_nodes})")
+    g.add_argument("--num-workers", type=int, default=defaults.num_workers,
+                   help=f"DataLoader worker processes (default: {defaults.num_workers})")
+    g.add_argument("--val-every", type=int, default=defaults.val_every,
+                   help=f"validate every N epochs (default: {defaults.val_every})")
+    g.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every,
+                   help="write the Lightning resume checkpoint every N steps "
+                   f"(default: {defaults.checkpoint_every}; also at the end and on interruption)")
+    g.add_argument("--resume", nargs="?", const="auto", default=None, metavar="CKPT",
+                   help="resume: without a value, from OUT/lightning (the newest of last.ckpt / "
+                   "on_exception.ckpt; fresh start if none); or from the given .ckpt file")
+    g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=handle)
+
+
+def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConfig:
+    """The TrainConfig of one fold from parsed arguments."""
+    epochs = args.epochs
+    if epochs is None:
+        epochs = -1 if args.max_steps > 0 else TrainConfig.epochs
+    return TrainConfig(
+        dataset=args.dataset,
+        out=out,
+        model=args.model,
+        head=args.head,
+        split=args.split,
+        fold=fold,
+        folds=args.folds,
+        split_seed=args.split_seed,
+        object_ids=args.object_ids,
+        positive=args.positive,
+        augment=AugmentConfig(enabled=not args.no_augment),
+        img_size=args.img_size,
+        crop_size=args.crop_size,
+        pretrained=args.pretrained,
+        epochs=epochs,
+        max_steps=args.max_steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        warmup_steps=args.warmup_steps,
+        loss=args.loss,
+        seed=args.seed,
+        precision=args.precision,
+        accelerator=args.accelerator,
+        devices=args.devices,
+        strategy=args.strategy,
+        num_nodes=args.num_nodes,
+        num_workers=args.num_workers,
+        val_every=args.val_every,
+        checkpoint_every=args.checkpoint_every,
+        progress_bar=not args.no_progress,
+        resume=args.resume,
+    )
+
+
+def handle(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fvitgrasp.training.trainer import train
+
+    if args.fold == "all":
+        if args.resume not in (None, "auto"):
+            raise ValueError("--fold all resumes each fold from its own folder: use --resume without a path")
+        runs = [(k, str(Path(args.out) / f"fold{k}")) for k in range(args.folds)]
+    else:
+        runs = [(args.fold, args.out)]
+    for fold, out in runs:
+        result = train(config_from_args(args, fold, out))
+        acc = result.best_val_accuracy
+        print(
+            f"fold {fold}: {result.global_step} steps, best val accuracy "
+            f"{'n/a' if acc is None else f'{acc:.4f}'}; best: {result.best_path}, last: {result.last_path}"
+        )
+    return 0

@@ -1,0 +1,240 @@
+"""Rectangle-metric evaluation of a trained checkpoint on a Cornell-layout dataset.
+
+A prediction is a success when some positive rectangle of its scene has an angle
+difference below 30 degrees and a (polygon) IoU above 0.25 with it
+(:func:`fvitgrasp.geometry.metric.grasp_success`). The model sees the deterministic
+centre crop of :class:`fvitgrasp.inference.GraspDetector` — never a label-centred crop —
+and the rectangle is scored in the scene's own pixels.
+
+Splits:
+
+- ``"image"`` / ``"object"``: the held-out fold of a k-fold split. By default the fold,
+  the number of folds and the split seed are the ones recorded in the checkpoint at
+  training time, so the test scenes are exactly those the run never trained on.
+- ``"kfold"``: one checkpoint per fold (a list, or a folder of ``fold*/best.safetensors``
+  as ``fvitgrasp train --fold all`` writes); each is scored on its own held-out fold and the
+  report's ``accuracy`` is the mean over folds (with their standard deviation).
+- ``"all"``: every scene (e.g. a synthetic dataset no model was trained on).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from fvitgrasp.geometry.metric import angle_difference, grasp_success, iou_matrix
+
+SPLITS = ("image", "object", "kfold", "all")
+IOU_THRESHOLD = 0.25
+ANGLE_THRESHOLD_DEG = 30.0
+
+
+def score_scene(pred, positives) -> dict[str, Any]:
+    """Success, best IoU and smallest angle difference (degrees) of one prediction."""
+    success = bool(grasp_success(pred, positives, IOU_THRESHOLD, ANGLE_THRESHOLD_DEG)[0])
+    ious = iou_matrix(pred, positives)[0]
+    angles = np.degrees(angle_difference(pred, positives)[0])
+    return {
+        "success": success,
+        "best_iou": float(ious.max()),
+        "angle_diff_deg": float(angles.min()),
+        "angle_diff_deg_at_best_iou": float(angles[int(np.argmax(ious))]),
+    }
+
+
+def _fold_checkpoints(checkpoint: str | Path | Sequence[str | Path]) -> list[Path]:
+    if isinstance(checkpoint, (str, Path)):
+        path = Path(checkpoint)
+        if path.is_dir():
+            found = sorted(path.glob("fold*/best.safetensors"))
+            if not found:
+                raise FileNotFoundError(
+                    f"{path}: no fold*/best.safetensors inside (train all folds with "
+                    f"`fvitgrasp train ... --fold all --out {path}`)"
+                )
+            return found
+        return [path]
+    return [Path(p) for p in checkpoint]
+
+
+def _split_settings(metadata: dict, path: Path, fold, folds, seed) -> tuple[int, int, int, str | None]:
+    recorded = metadata.get("split") or {}
+    fold = recorded.get("fold") if fold is None else fold
+    if fold is None:
+        raise ValueError(f"checkpoint {path} records no split fold; pass fold= / --fold")
+    folds = recorded.get("folds", 5) if folds is None else folds
+    seed = recorded.get("seed", 0) if seed is None else seed
+    return int(fold), int(folds), int(seed), recorded.get("mode")
+
+
+def _evaluate_one(
+    detector,
+    dataset,
+    indices: np.ndarray,
+    batch_size: int,
+    progress: bool,
+    description: str,
+) -> list[dict[str, Any]]:
+    from tqdm import tqdm
+
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=len(indices), desc=description, unit="img", disable=not progress)
+    for start in range(0, len(indices), batch_size):
+        chunk = [dataset[int(i)] for i in indices[start:start + batch_size]]
+        preds = detector.predict_batch([s.load_rgb() for s in chunk], batch_size=batch_size)
+        for scene, pred in zip(chunk, preds):
+            results.append({"scene_id": scene.scene_id, "predicted": pred.array[0].tolist(),
+                            **score_scene(pred, scene.positives)})
+        bar.update(len(chunk))
+    bar.close()
+    return results
+
+
+def _figures(detector, dataset, results, figures_dir: Path, n_figures: int, prefix: str) -> list[str]:
+    from fvitgrasp.evaluation.figures import render_tile, save_grid
+    from fvitgrasp.geometry.rects import GraspRects
+
+    written = []
+    for verdict, name in ((True, "successes"), (False, "failures")):
+        chosen = [r for r in results if r["success"] == verdict][:n_figures]
+        if not chosen:
+            continue
+        tiles = []
+        for r in chosen:
+            scene = dataset[dataset.index_of(r["scene_id"])]
+            caption = f"{r['scene_id']} {'ok' if verdict else 'fail'} IoU {r['best_iou']:.2f}"
+            tiles.append(render_tile(scene.load_rgb(), scene.positives,
+                                     GraspRects(np.asarray(r["predicted"])),
+                                     detector.crop_size, caption))
+        written.append(str(save_grid(tiles, figures_dir / f"{prefix}{name}.png")))
+    return written
+
+
+def evaluate(
+    checkpoint: str | Path | Sequence[str | Path],
+    dataset_root: str | Path,
+    split: str | None = None,
+    fold: int | None = None,
+    *,
+    folds: int | None = None,
+    split_seed: int | None = None,
+    object_ids: str | Path | None = None,
+    batch_size: int = 16,
+    device: str = "cpu",
+    figures_dir: str | Path | None = None,
+    n_figures: int = 8,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Score ``checkpoint`` on ``dataset_root``; returns the report dict (see module doc).
+
+    ``split=None`` uses the split recorded in the checkpoint. Report keys: ``accuracy``,
+    ``accuracy_std`` (over folds), ``n_images``, ``n_success``, ``split``, ``checkpoints``,
+    ``folds`` (one entry per evaluated fold: ``checkpoint``, ``fold``, ``mode``,
+    ``accuracy``, ``n_images``, ``n_success``), ``images`` (per image: ``scene_id``,
+    ``fold``, ``predicted`` (cx, cy, theta, w, h in scene pixels), ``success``,
+    ``best_iou``, ``angle_diff_deg`` (smallest to any positive),
+    ``angle_diff_deg_at_best_iou``), thresholds, ``figures`` and ``warnings``.
+    """
+    from fvitgrasp.data.cornell import CornellDataset
+    from fvitgrasp.inference import GraspDetector
+    from fvitgrasp.training.data import split_indices
+
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, found {split!r}")
+    paths = _fold_checkpoints(checkpoint)
+    if split != "kfold" and len(paths) != 1:
+        raise ValueError(f"split {split!r} evaluates one checkpoint, found {len(paths)}; use split='kfold'")
+    dataset = CornellDataset(dataset_root, object_ids_path=object_ids)
+    report_warnings: list[str] = []
+    fold_reports: list[dict[str, Any]] = []
+    all_images: list[dict[str, Any]] = []
+    figures: list[str] = []
+    seen_folds: set[int] = set()
+    resolved_split = split
+    for path in paths:
+        detector = GraspDetector.from_checkpoint(path, device=device)
+        meta = detector.metadata
+        if split == "all":
+            indices = np.arange(len(dataset))
+            fold_id, mode = None, "all"
+        else:
+            fold_id, n_folds, seed, recorded_mode = _split_settings(meta, path, fold if split != "kfold" else None,
+                                                                    folds, split_seed)
+            mode = recorded_mode if split in (None, "kfold") else split
+            if mode is None:
+                raise ValueError(f"checkpoint {path} records no split mode; pass split='image' or 'object'")
+            if recorded_mode is not None and mode != recorded_mode:
+                report_warnings.append(
+                    f"{path}: trained on the {recorded_mode}-wise split, evaluated on the {mode}-wise "
+                    "split; test scenes may overlap its training scenes"
+                )
+            recorded_n = (meta.get("split") or {}).get("dataset_size")
+            if recorded_n is not None and recorded_n != len(dataset):
+                report_warnings.append(
+                    f"{path}: trained on a dataset of {recorded_n} scenes, evaluated on "
+                    f"{len(dataset)} scenes in {dataset_root}; the held-out fold differs"
+                )
+            if split == "kfold":
+                if fold_id in seen_folds:
+                    raise ValueError(f"kfold: two checkpoints for fold {fold_id} (second: {path})")
+                seen_folds.add(fold_id)
+            _, indices = split_indices(dataset, mode, fold_id, n_folds, seed)
+            if resolved_split is None:
+                resolved_split = mode
+        results = _evaluate_one(detector, dataset, indices, batch_size, progress,
+                                f"evaluate fold {fold_id}" if fold_id is not None else "evaluate")
+        n_ok = sum(r["success"] for r in results)
+        for r in results:
+            r["fold"] = fold_id
+        all_images += results
+        fold_reports.append({
+            "checkpoint": str(path),
+            "fold": fold_id,
+            "mode": mode,
+            "accuracy": n_ok / len(results) if results else 0.0,
+            "n_images": len(results),
+            "n_success": n_ok,
+        })
+        if figures_dir is not None:
+            prefix = f"fold{fold_id}_" if split == "kfold" else ""
+            figures += _figures(detector, dataset, results, Path(figures_dir), n_figures, prefix)
+    for w in report_warnings:
+        warnings.warn(w, stacklevel=2)
+    accuracies = [f["accuracy"] for f in fold_reports]
+    report = {
+        "split": resolved_split,
+        "dataset": str(dataset_root),
+        "checkpoints": [str(p) for p in paths],
+        "accuracy": float(np.mean(accuracies)),
+        "accuracy_std": float(np.std(accuracies)) if len(accuracies) > 1 else 0.0,
+        "n_images": len(all_images),
+        "n_success": int(sum(r["success"] for r in all_images)),
+        "iou_threshold": IOU_THRESHOLD,
+        "angle_threshold_deg": ANGLE_THRESHOLD_DEG,
+        "folds": fold_reports,
+        "images": all_images,
+        "figures": figures,
+        "warnings": report_warnings,
+    }
+    return report
+
+
+def write_report(report: dict[str, Any], path: str | Path) -> Path:
+    """Write the report as JSON, atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(report, f, indent=2)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

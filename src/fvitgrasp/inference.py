@@ -1,0 +1,132 @@
+"""``GraspDetector``: one RGB image in, a grasp rectangle in that image's pixels out.
+
+The detector applies exactly the evaluation-time input map of training
+(:func:`fvitgrasp.models.encoding.input_affine`: a square centre crop of the checkpoint's
+``crop_size``, clipped to the image's short side, resized to the model's ``img_size``),
+runs the network, decodes the head's output (:func:`~fvitgrasp.models.encoding.decode_outputs`)
+and carries the rectangle back through the inverse of that map. So a prediction can be drawn
+on, or compared with labels of, the image that was passed in.
+
+Example::
+
+    det = GraspDetector.from_checkpoint("runs/s/best.safetensors")
+    rects = det.predict(rgb)        # GraspRects with one row (cx, cy, theta, w, h)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from fvitgrasp.data.augment import apply_affine
+from fvitgrasp.geometry.rects import GraspRects
+from fvitgrasp.models.encoding import decode_outputs, images_to_tensor, input_affine
+
+
+def check_rgb(image: Any, name: str = "image") -> np.ndarray:
+    """``image`` as an ``(H, W, 3)`` uint8 array, or a ``ValueError`` saying what is wrong."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"{name} must be a numpy array (H, W, 3) uint8, found {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(
+            f"{name} must be uint8 RGB (H, W, 3), found dtype {image.dtype}; "
+            "convert float images with (img * 255).clip(0, 255).astype(np.uint8)"
+        )
+    if image.ndim != 3:
+        raise ValueError(f"{name} must have 3 dimensions (H, W, 3), found shape {image.shape}")
+    if image.shape[2] != 3:
+        raise ValueError(
+            f"{name} must have 3 colour channels (RGB) in the last axis, found shape {image.shape}"
+        )
+    if image.shape[0] < 1 or image.shape[1] < 1:
+        raise ValueError(f"{name} is empty: shape {image.shape}")
+    return image
+
+
+class GraspDetector:
+    """A trained grasp model plus the input geometry it was trained with.
+
+    ``head_type``, ``img_size`` (model input side, pixels) and ``crop_size`` (scene crop
+    side, pixels) come from the checkpoint; ``device`` is any torch device string.
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        head_type: str,
+        img_size: int,
+        crop_size: int | None = None,
+        device: str | torch.device = "cpu",
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.head_type = head_type
+        self.img_size = int(img_size)
+        self.crop_size = None if crop_size is None else int(crop_size)
+        self.metadata = dict(metadata or {})
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> "GraspDetector":
+        """Load a ``.safetensors`` + ``.json`` checkpoint written by training (or by
+        :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`).
+
+        A checkpoint without a recorded ``crop_size`` is fed the largest centred square.
+        """
+        from fvitgrasp.models.checkpoint_io import load_checkpoint
+
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"checkpoint {path} does not exist")
+        model, metadata = load_checkpoint(path, map_location="cpu")
+        config = model.config
+        head_type = metadata.get("head_type", getattr(config, "head_type", None))
+        img_size = metadata.get("img_size", getattr(config, "img_size", None))
+        if head_type is None or img_size is None:
+            raise ValueError(f"checkpoint {path}: cannot tell head_type / img_size from its config")
+        if isinstance(img_size, (list, tuple)):
+            if len(set(img_size)) != 1:
+                raise ValueError(f"checkpoint {path}: non-square img_size {img_size} not supported")
+            img_size = img_size[0]
+        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata)
+
+    def input_map(self, image_size: tuple[int, int]) -> np.ndarray:
+        """(3, 3) map of pixels of an image of ``(W, H)`` -> model-input pixels."""
+        crop = self.crop_size if self.crop_size is not None else min(image_size)
+        return input_affine(image_size, self.img_size, crop)
+
+    def preprocess(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model-input image (uint8, ``img_size`` square) and the map that made it."""
+        height, width = rgb.shape[:2]
+        A = self.input_map((width, height))
+        image, _ = apply_affine(rgb, GraspRects.empty(), A, (self.img_size, self.img_size))
+        return image, A
+
+    @torch.inference_mode()
+    def predict_batch(self, images: Sequence[np.ndarray], batch_size: int = 16) -> list[GraspRects]:
+        """One :class:`GraspRects` (one row) per image, each in its own image's pixels.
+
+        Images may differ in size; they are run ``batch_size`` at a time.
+        """
+        if isinstance(images, np.ndarray):
+            raise ValueError("predict_batch takes a list of (H, W, 3) uint8 images; use predict() for one")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, found {batch_size}")
+        checked = [check_rgb(img, f"images[{i}]") for i, img in enumerate(images)]
+        results: list[GraspRects] = []
+        size = (self.img_size, self.img_size)
+        for start in range(0, len(checked), batch_size):
+            chunk = [self.preprocess(img) for img in checked[start:start + batch_size]]
+            x = images_to_tensor(np.stack([inp for inp, _ in chunk])).to(self.device)
+            out = self.model(x).float().cpu().numpy()
+            pred = decode_outputs(out, self.head_type, size)
+            for j, (_, A) in enumerate(chunk):
+                results.append(pred[[j]].transformed(np.linalg.inv(A)))
+        return results
+
+    def predict(self, rgb: np.ndarray) -> GraspRects:
+        """The predicted grasp rectangle of one ``(H, W, 3)`` uint8 RGB image, in its pixels."""
+        return self.predict_batch([check_rgb(rgb, "rgb")])[0]

@@ -1,0 +1,172 @@
+"""Between pixels and the network: image normalisation and grasp-target encoding.
+
+The grasp head regresses a small vector of *normalised* numbers per image. This module is
+the one place that knows how a :class:`~fvitgrasp.geometry.rects.GraspRects` rectangle (in
+model-input pixels, ``(cx, cy, theta, w, h)``) becomes that vector and back, for each head
+type, and how an RGB ``uint8`` image becomes the network's input tensor. Training,
+evaluation and inference all go through it, so they cannot disagree.
+
+Target encodings (``W, H`` = model input width and height in pixels, ``S = (W + H) / 2``):
+
+``"rect"`` (5 numbers) — ``(cx / W, cy / H, theta / (pi/2), w / S, h / S)``.
+    Centres land in ``[0, 1]``, the angle in ``[-1, 1)``. Both lengths share one scale
+    ``S`` so that a rectangle's aspect ratio means the same thing at every angle on a
+    non-square input (on a square input ``S = W = H``, i.e. ``w / W, h / H``). The raw angle
+    has a seam: ``theta = -pi/2`` and ``theta -> +pi/2`` are the same grasp but the most
+    distant targets, which is what the ``rect_cossin`` encoding removes.
+``"rect_cossin"`` (6 numbers) — ``(cx / W, cy / H, cos 2theta, sin 2theta, w / S, h / S)``.
+    ``(cos 2theta, sin 2theta)`` is continuous and periodic over ``pi``, the symmetry of a
+    two-finger grasp (GR-ConvNet's encoding). Decoding uses ``atan2(sin, cos) / 2``, which
+    needs no unit-norm output.
+``"polygon"`` (8 numbers) — the four corners in Cornell order, ``(x0/W, y0/H, ..., x3/W,
+    y3/H)``. Decoding fits a rectangle to the (possibly non-rectangular) predicted quad
+    with ``GraspRects.from_corners``. The corner order follows ``GraspRects.corners()``,
+    whose first edge is the closing direction; the same wrap seam as ``"rect"`` exists
+    (a rectangle at ``theta -> +pi/2`` lists its corners rotated by two places).
+
+Input geometry: a scene image of any size becomes a model input by a square centre crop of
+``crop_size`` pixels (clipped to the image's short side) resized to ``img_size`` — the same
+map in evaluation and inference, never centred on a label (:func:`input_affine`).
+
+Images: ``uint8`` RGB ``(B, H, W, 3)`` -> float32 ``(B, 3, H, W)`` scaled to ``[0, 1]`` and
+normalised with the ImageNet mean / std (the statistics official LITv2 weights expect).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from fvitgrasp.data.augment import center_crop_affine
+from fvitgrasp.geometry.rects import GraspRects
+
+HEAD_OUTPUT_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8}
+"""Network output size per head type."""
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def _check_head_type(head_type: str) -> None:
+    if head_type not in HEAD_OUTPUT_DIMS:
+        raise ValueError(
+            f"unknown head_type {head_type!r}: expected one of {sorted(HEAD_OUTPUT_DIMS)}"
+        )
+
+
+def output_dim(head_type: str) -> int:
+    """Number of regression outputs of a head of ``head_type``."""
+    _check_head_type(head_type)
+    return HEAD_OUTPUT_DIMS[head_type]
+
+
+def _check_size(image_size: tuple[int, int]) -> tuple[float, float]:
+    if len(image_size) != 2 or min(image_size) <= 0:
+        raise ValueError(f"image_size must be (W, H) with positive entries, found {image_size!r}")
+    return float(image_size[0]), float(image_size[1])
+
+
+def encode_targets(
+    rects: GraspRects, head_type: str, image_size: tuple[int, int]
+) -> np.ndarray:
+    """Normalised regression targets ``(N, output_dim(head_type))`` float32 for ``rects``.
+
+    ``rects`` are in the pixels of a model input of ``image_size = (W, H)``.
+    """
+    _check_head_type(head_type)
+    width, height = _check_size(image_size)
+    scale = 0.5 * (width + height)
+    a = rects.array
+    cx, cy, theta, w, h = (a[:, i] for i in range(5))
+    if head_type == "rect":
+        out = np.stack(
+            [cx / width, cy / height, theta / (math.pi / 2), w / scale, h / scale], axis=1
+        )
+    elif head_type == "rect_cossin":
+        out = np.stack(
+            [cx / width, cy / height, np.cos(2 * theta), np.sin(2 * theta), w / scale, h / scale],
+            axis=1,
+        )
+    else:  # polygon
+        corners = rects.corners() / np.array([width, height])
+        out = corners.reshape(len(rects), 8)
+    return out.astype(np.float32)
+
+
+def decode_outputs(
+    outputs: np.ndarray | torch.Tensor, head_type: str, image_size: tuple[int, int]
+) -> GraspRects:
+    """Rectangles (model-input pixels) from network outputs ``(N, D)`` or ``(D,)``.
+
+    The inverse of :func:`encode_targets` (up to the angle wrap). Negative predicted
+    lengths are taken by absolute value, so an early, untrained network still decodes to
+    valid rectangles.
+    """
+    _check_head_type(head_type)
+    width, height = _check_size(image_size)
+    scale = 0.5 * (width + height)
+    if isinstance(outputs, torch.Tensor):
+        outputs = outputs.detach().float().cpu().numpy()
+    out = np.asarray(outputs, dtype=np.float64)
+    if out.ndim == 1:
+        out = out[None, :]
+    dim = HEAD_OUTPUT_DIMS[head_type]
+    if out.ndim != 2 or out.shape[1] != dim:
+        raise ValueError(
+            f"head_type {head_type!r} expects outputs of shape (N, {dim}), found {out.shape}"
+        )
+    if len(out) == 0:
+        return GraspRects.empty()
+    if head_type == "polygon":
+        corners = out.reshape(-1, 4, 2) * np.array([width, height])
+        return GraspRects.from_corners(corners)
+    cx = out[:, 0] * width
+    cy = out[:, 1] * height
+    if head_type == "rect":
+        theta = out[:, 2] * (math.pi / 2)
+        w, h = out[:, 3], out[:, 4]
+    else:
+        theta = 0.5 * np.arctan2(out[:, 3], out[:, 2])
+        w, h = out[:, 4], out[:, 5]
+    array = np.stack([cx, cy, theta, np.abs(w) * scale, np.abs(h) * scale], axis=1)
+    return GraspRects(array)
+
+
+def images_to_tensor(images: np.ndarray) -> torch.Tensor:
+    """ImageNet-normalised float32 ``(B, 3, H, W)`` from uint8 RGB ``(B, H, W, 3)`` or ``(H, W, 3)``."""
+    arr = np.asarray(images)
+    if arr.dtype != np.uint8:
+        raise ValueError(f"images must be uint8 RGB, found dtype {arr.dtype}")
+    if arr.ndim == 3:
+        arr = arr[None]
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise ValueError(f"images must have shape (B, H, W, 3) or (H, W, 3), found {arr.shape}")
+    x = torch.from_numpy(np.ascontiguousarray(arr)).permute(0, 3, 1, 2).float().div_(255.0)
+    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(1, 3, 1, 1)
+    return (x - mean) / std
+
+
+def crop_side(image_size: tuple[int, int], crop_size: int) -> int:
+    """Side of the square centre crop of an image of ``(W, H)``: ``min(crop_size, W, H)``."""
+    width, height = (int(v) for v in image_size)
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image_size must be (W, H) with positive entries, found {image_size!r}")
+    if int(crop_size) <= 0:
+        raise ValueError(f"crop_size must be positive, found {crop_size!r}")
+    return min(int(crop_size), width, height)
+
+
+def input_affine(image_size: tuple[int, int], img_size: int, crop_size: int) -> np.ndarray:
+    """(3, 3) map of scene pixels -> model-input pixels: square centre crop, then resize.
+
+    ``image_size`` is the scene's ``(W, H)``; the crop side is :func:`crop_side` (clipped to
+    the short side), so an image smaller than the training crop is covered without padding.
+    """
+    side = crop_side(image_size, crop_size)
+    return np.asarray(
+        center_crop_affine(tuple(image_size), (side, side), (int(img_size), int(img_size))),
+        dtype=np.float64,
+    )

@@ -1,0 +1,116 @@
+"""Typed, JSON-serialisable settings of one training run (light: no torch import).
+
+Every option of ``fvitgrasp train`` is a field here, so a run is reproducible from the
+``train_config`` block its exported checkpoint carries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SPLIT_MODES = ("image", "object")
+HEAD_TYPES = ("rect", "rect_cossin", "polygon")
+LOSSES = ("smooth_l1", "mse")
+
+
+@dataclass
+class AugmentConfig:
+    """Random joint image + rectangle augmentation applied to training samples.
+
+    ``enabled=False`` trains on the same deterministic centre crop that evaluation uses.
+    """
+
+    enabled: bool = True
+    max_rotation_deg: float = 30.0
+    max_translation_px: float = 20.0
+    zoom_range: tuple[float, float] = (0.9, 1.1)
+
+
+@dataclass
+class TrainConfig:
+    """One training run: data, protocol, model, optimiser, trainer and output.
+
+    Paths are strings so that the config round-trips through JSON unchanged.
+    """
+
+    dataset: str
+    out: str
+    model: str = "fvit_grasp_s"
+    head: str = "rect"
+    # protocol: k-fold cross-validation, ``split`` mode, this run trains on the other folds
+    split: str = "image"
+    fold: int = 0
+    folds: int = 5
+    split_seed: int = 0
+    object_ids: str | None = None  # Cornell object-id table for object-wise splits
+    positive: str = "random"  # "random" (Cornell protocol) or "first" (debugging / overfit)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    # model input
+    img_size: int = 224
+    crop_size: int = 360
+    pretrained: str | None = None
+    # optimisation
+    epochs: int = 100
+    max_steps: int = -1
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 0.05
+    warmup_steps: int = 0
+    loss: str = "smooth_l1"
+    seed: int = 0
+    # trainer
+    precision: str = "32-true"
+    accelerator: str = "auto"
+    devices: str = "auto"
+    strategy: str = "auto"
+    num_nodes: int = 1
+    num_workers: int = 2
+    val_every: int = 1
+    checkpoint_every: int = 50
+    progress_bar: bool = True
+    resume: str | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.augment, dict):
+            aug = dict(self.augment)
+            if "zoom_range" in aug:
+                aug["zoom_range"] = tuple(aug["zoom_range"])
+            self.augment = AugmentConfig(**aug)
+        checks = [
+            (self.split in SPLIT_MODES, f"split must be one of {SPLIT_MODES}, found {self.split!r}"),
+            (self.head in HEAD_TYPES, f"head must be one of {HEAD_TYPES}, found {self.head!r}"),
+            (self.loss in LOSSES, f"loss must be one of {LOSSES}, found {self.loss!r}"),
+            (self.positive in ("random", "first"),
+             f"positive must be 'random' or 'first', found {self.positive!r}"),
+            (self.folds >= 2, f"folds must be >= 2, found {self.folds}"),
+            (0 <= self.fold < self.folds, f"fold must be in [0, {self.folds}), found {self.fold}"),
+            (self.img_size > 0 and self.img_size % 32 == 0,
+             f"img_size must be a positive multiple of 32, found {self.img_size}"),
+            (self.crop_size > 0, f"crop_size must be positive, found {self.crop_size}"),
+            (self.batch_size > 0, f"batch_size must be positive, found {self.batch_size}"),
+            (self.lr > 0, f"lr must be positive, found {self.lr}"),
+            (self.epochs > 0 or self.max_steps > 0, "give epochs > 0 or max_steps > 0"),
+            (self.checkpoint_every > 0,
+             f"checkpoint_every must be positive, found {self.checkpoint_every}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig keys {unknown}; known keys: {sorted(known)}")
+        return cls(**data)

@@ -1,0 +1,237 @@
+"""Torch datasets over a :class:`~fvitgrasp.data.cornell.CornellDataset` and an index split.
+
+Two views of the same scenes:
+
+- :class:`GraspTrainingSet` — the Cornell training protocol: each time a scene is drawn it
+  yields *one* positive rectangle chosen at random (a new one every epoch), with a random
+  joint image + rectangle augmentation on top of the deterministic centre crop, encoded as
+  the head's normalised target.
+- :class:`GraspEvaluationSet` — deterministic: the centre crop / resize only (never
+  centred on a label), and *all* positives, in the scene's own pixels, to score a
+  prediction with the rectangle metric.
+
+Randomness: a training sample draws its seed from torch's default generator, which the
+``DataLoader`` seeds per worker from its own ``generator`` (see :func:`make_loader`), so a
+run is reproducible from its seed for a fixed ``num_workers`` and different every epoch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from fvitgrasp.data.augment import apply_affine, random_affine
+from fvitgrasp.data.cornell import CornellDataset
+from fvitgrasp.data.splits import kfold_splits
+from fvitgrasp.geometry.rects import GraspRects
+from fvitgrasp.models.encoding import crop_side, encode_targets, images_to_tensor, input_affine
+from fvitgrasp.training.config import AugmentConfig
+
+
+def split_indices(
+    dataset: CornellDataset, mode: str, fold: int, folds: int = 5, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(train_idx, test_idx)`` of fold ``fold`` of a ``folds``-fold split of ``dataset``.
+
+    ``mode="image"`` shuffles images; ``mode="object"`` keeps every object on one side,
+    using the dataset's object ids (Cornell's object-id table, ``CornellDataset(...,
+    object_ids_path=...)``); without them :func:`~fvitgrasp.data.splits.kfold_splits`
+    falls back to contiguous blocks of scenes (Cornell numbers one object's images
+    consecutively).
+    """
+    n = len(dataset)
+    if n < folds:
+        raise ValueError(f"dataset {dataset.root} has {n} scenes, fewer than folds={folds}")
+    if mode not in ("image", "object"):
+        raise ValueError(f"split mode must be 'image' or 'object', found {mode!r}")
+    object_ids = dataset.object_ids if mode == "object" else None
+    splits = kfold_splits(n, k=folds, seed=seed, mode=mode, object_ids=object_ids)
+    if not 0 <= fold < len(splits):
+        raise ValueError(f"fold must be in [0, {len(splits)}), found {fold}")
+    train_idx, test_idx = splits[fold]
+    return np.asarray(train_idx, dtype=np.int64), np.asarray(test_idx, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class InputGeometry:
+    """How a scene image becomes a model input: square centre crop, then resize."""
+
+    img_size: int
+    crop_size: int
+
+    def affine(self, image_size: tuple[int, int]) -> np.ndarray:
+        """(3, 3) map of scene pixels -> model-input pixels for a scene of ``(W, H)``."""
+        return input_affine(image_size, self.img_size, self.crop_size)
+
+    @property
+    def out_size(self) -> tuple[int, int]:
+        return (self.img_size, self.img_size)
+
+
+class _SceneCache:
+    """Loads scene images on demand; optionally keeps them in memory (small datasets)."""
+
+    def __init__(self, dataset: CornellDataset, indices: np.ndarray, cache: bool) -> None:
+        self.dataset = dataset
+        self.indices = np.asarray(indices, dtype=np.int64)
+        self.cache = cache
+        self._images: dict[int, np.ndarray] = {}
+
+    def scene(self, i: int):
+        return self.dataset[int(self.indices[i])]
+
+    def rgb(self, i: int) -> np.ndarray:
+        if self.cache and i in self._images:
+            return self._images[i]
+        image = self.scene(i).load_rgb()
+        if self.cache:
+            self._images[i] = image
+        return image
+
+
+class GraspTrainingSet(Dataset):
+    """One random positive per scene per draw, augmented, as ``(image, target)`` tensors.
+
+    ``positive="first"`` always takes the first positive (for overfitting checks), and
+    ``augment.enabled=False`` disables the random affine. The random map is the centre
+    crop jittered (:func:`fvitgrasp.data.augment.random_affine`); a map that pushes the
+    chosen grasp's centre out of the input is redrawn.
+    """
+
+    max_redraws = 20
+
+    def __init__(
+        self,
+        dataset: CornellDataset,
+        indices: np.ndarray,
+        geometry: InputGeometry,
+        head_type: str,
+        augment: AugmentConfig | None = None,
+        positive: str = "random",
+        cache_images: bool = False,
+    ) -> None:
+        if positive not in ("random", "first"):
+            raise ValueError(f"positive must be 'random' or 'first', found {positive!r}")
+        self.scenes = _SceneCache(dataset, indices, cache_images)
+        self.geometry = geometry
+        self.head_type = head_type
+        self.augment = augment if augment is not None else AugmentConfig()
+        self.positive = positive
+        for i in range(len(self.scenes.indices)):
+            scene = self.scenes.scene(i)
+            if len(scene.positives) == 0:
+                raise ValueError(f"scene {scene.scene_id} has no positive grasp rectangle")
+
+    def __len__(self) -> int:
+        return len(self.scenes.indices)
+
+    def sample(self, i: int, rng: np.random.Generator) -> tuple[np.ndarray, GraspRects]:
+        """Augmented model-input image (uint8) and its one positive rectangle."""
+        scene = self.scenes.scene(i)
+        rgb = self.scenes.rgb(i)
+        height, width = rgb.shape[:2]
+        positives = scene.positives
+        k = int(rng.integers(len(positives))) if self.positive == "random" else 0
+        if not self.augment.enabled:
+            A = self.geometry.affine((width, height))
+            image, rect = apply_affine(rgb, positives[[k]], A, self.geometry.out_size, keep="all")
+            return image, rect
+        side = crop_side((width, height), self.geometry.crop_size)
+        for _ in range(self.max_redraws):
+            A = random_affine(
+                rng,
+                image_size=(width, height),
+                out_size=self.geometry.out_size,
+                max_rotation_deg=self.augment.max_rotation_deg,
+                max_translation_px=self.augment.max_translation_px,
+                zoom_range=tuple(self.augment.zoom_range),
+                crop_size=(side, side),
+            )
+            image, rect = apply_affine(rgb, positives[[k]], A, self.geometry.out_size)
+            if len(rect):  # the grasp centre stayed inside the input
+                return image, rect
+        raise ValueError(
+            f"scene {scene.scene_id}: positive {k} left the model input in {self.max_redraws} "
+            "random augmentations; reduce max_translation_px / zoom or enlarge crop_size"
+        )
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        seed = int(torch.randint(0, 2**62, (1,)).item())
+        rng = np.random.default_rng([seed, int(i)])
+        image, rect = self.sample(int(i), rng)
+        x = images_to_tensor(image)[0]
+        y = torch.from_numpy(encode_targets(rect, self.head_type, self.geometry.out_size)[0])
+        return x, y
+
+
+class GraspEvaluationSet(Dataset):
+    """Deterministic centre-crop inputs plus everything needed to score them.
+
+    Item: dict with ``image`` (3, S, S) float tensor, ``index`` (position in this set),
+    ``A`` (3, 3) scene -> input map, ``positives`` (N, 5) array in scene pixels.
+    """
+
+    def __init__(
+        self,
+        dataset: CornellDataset,
+        indices: np.ndarray,
+        geometry: InputGeometry,
+        cache_images: bool = False,
+    ) -> None:
+        self.scenes = _SceneCache(dataset, indices, cache_images)
+        self.geometry = geometry
+
+    def __len__(self) -> int:
+        return len(self.scenes.indices)
+
+    def scene_id(self, i: int) -> str:
+        return self.scenes.scene(i).scene_id
+
+    def __getitem__(self, i: int) -> dict:
+        scene = self.scenes.scene(int(i))
+        rgb = self.scenes.rgb(int(i))
+        height, width = rgb.shape[:2]
+        A = self.geometry.affine((width, height))
+        image, _ = apply_affine(rgb, GraspRects.empty(), A, self.geometry.out_size)
+        return {
+            "image": images_to_tensor(image)[0],
+            "index": int(i),
+            "A": A,
+            "positives": scene.positives.array,
+        }
+
+
+def collate_evaluation(items: list[dict]) -> dict:
+    """Stack images; keep per-scene numpy arrays (different numbers of positives) as lists."""
+    return {
+        "image": torch.stack([it["image"] for it in items]),
+        "index": torch.tensor([it["index"] for it in items], dtype=torch.long),
+        "A": [it["A"] for it in items],
+        "positives": [it["positives"] for it in items],
+    }
+
+
+def make_loader(
+    dataset: Dataset,
+    batch_size: int,
+    *,
+    train: bool,
+    num_workers: int = 0,
+    seed: int = 0,
+) -> DataLoader:
+    """A DataLoader with a seeded generator (shuffling and per-worker seeds derive from it)."""
+    generator = torch.Generator()
+    generator.manual_seed(seed)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=train,
+        drop_last=False,
+        num_workers=num_workers,
+        collate_fn=None if train else collate_evaluation,
+        generator=generator,
+        persistent_workers=num_workers > 0,
+    )

@@ -1,0 +1,100 @@
+"""Export of the project's own checkpoints during training (safetensors + JSON).
+
+Lightning's ``.ckpt`` files (optimiser, schedule, loop state) are for resuming; what a
+user keeps and what ``evaluate`` / ``predict`` / ``GraspDetector`` load are the
+``best.safetensors`` / ``last.safetensors`` pairs written here through
+:func:`fvitgrasp.models.checkpoint_io.save_checkpoint` (atomic, no pickled code). Only the
+global-zero rank writes.
+
+:class:`ExceptionCheckpoint` is the resume side's safety net: when a run dies or is
+interrupted it writes Lightning's state to ``lightning/on_exception.ckpt``. (Lightning's own
+``OnExceptionCheckpoint`` also makes every later ``fit`` silently resume from the newest
+checkpoint, which would turn a fresh run in an old folder into a resumed one; here resuming
+is only ever asked for, with ``--resume``.)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+from lightning.pytorch.callbacks import Callback
+
+from fvitgrasp.models.checkpoint_io import save_checkpoint
+
+CHECKPOINT_FORMAT = "fvitgrasp-grasp-detector/1"
+
+
+class ExportCheckpoints(Callback):
+    """Writes ``last.safetensors`` after every validation and at the end of training, and
+    ``best.safetensors`` whenever ``monitor`` improves (or at the end if it never ran).
+
+    ``metadata`` (JSON-serialisable) is stored with every export, plus ``epoch``,
+    ``global_step`` and the monitored value.
+    """
+
+    def __init__(self, out_dir: str | Path, metadata: dict[str, Any], monitor: str = "val/accuracy"):
+        self.out_dir = Path(out_dir)
+        self.metadata = dict(metadata)
+        self.monitor = monitor
+        self.best_score: float | None = None
+        self.best_step: int | None = None
+
+    @property
+    def best_path(self) -> Path:
+        return self.out_dir / "best.safetensors"
+
+    @property
+    def last_path(self) -> Path:
+        return self.out_dir / "last.safetensors"
+
+    def _metadata(self, trainer: L.Trainer, score: float | None) -> dict[str, Any]:
+        meta = dict(self.metadata)
+        meta.update(
+            format=CHECKPOINT_FORMAT,
+            epoch=int(trainer.current_epoch),
+            global_step=int(trainer.global_step),
+            val_accuracy=score,
+        )
+        return meta
+
+    def _export(self, trainer: L.Trainer, pl_module: L.LightningModule, path: Path, score) -> None:
+        if trainer.is_global_zero:
+            save_checkpoint(path, pl_module.model, self._metadata(trainer, score))
+
+    def _score(self, trainer: L.Trainer) -> float | None:
+        value = trainer.callback_metrics.get(self.monitor)
+        return None if value is None else float(value)
+
+    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.sanity_checking:
+            return
+        score = self._score(trainer)
+        self._export(trainer, pl_module, self.last_path, score)
+        if score is not None and (self.best_score is None or score > self.best_score):
+            self.best_score = score
+            self.best_step = int(trainer.global_step)
+            self._export(trainer, pl_module, self.best_path, score)
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._export(trainer, pl_module, self.last_path, self._score(trainer))
+        if self.best_score is None:  # no validation ran: the last model is the best we know
+            self._export(trainer, pl_module, self.best_path, None)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"best_score": self.best_score, "best_step": self.best_step}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.best_score = state_dict.get("best_score")
+        self.best_step = state_dict.get("best_step")
+
+
+class ExceptionCheckpoint(Callback):
+    """Saves Lightning's full training state to ``path`` when ``fit`` raises (or Ctrl-C)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        trainer.save_checkpoint(str(self.path), weights_only=False)

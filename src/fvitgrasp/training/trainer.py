@@ -1,0 +1,242 @@
+"""``train(config)``: one training run of a grasp model with PyTorch Lightning.
+
+Output directory layout::
+
+    OUT/
+      best.safetensors + best.json     project checkpoint, best validation accuracy
+      last.safetensors + last.json     project checkpoint, latest state
+      train_config.json                the run's TrainConfig
+      lightning/last.ckpt              Lightning state for --resume (every N steps, and at the end)
+      lightning/on_exception.ckpt      written if the run dies or is interrupted
+      logs/version_K/metrics.csv       CSV log (plus TensorBoard events if tensorboard is installed)
+
+Scaling: ``accelerator`` / ``devices`` / ``strategy`` / ``num_nodes`` go straight to
+``lightning.Trainer``, so multi-GPU and multi-node DDP are Lightning's strategies (e.g.
+``--devices 4 --strategy ddp --num-nodes 2`` under torchrun or SLURM).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import tempfile
+import threading
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from fvitgrasp.training.config import TrainConfig
+
+PRECISIONS = ("32-true", "bf16-mixed", "16-mixed", "mixed")
+
+
+@dataclass
+class TrainResult:
+    """What a finished run produced."""
+
+    out_dir: Path
+    best_path: Path
+    last_path: Path
+    global_step: int
+    best_val_accuracy: float | None
+    metrics: dict[str, float] = field(default_factory=dict)
+    log_dir: Path | None = None
+
+
+def resolve_precision(precision: str, accelerator: str) -> str:
+    """``"mixed"`` -> ``"16-mixed"`` on CUDA, ``"bf16-mixed"`` elsewhere; others pass through."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, found {precision!r}")
+    if precision != "mixed":
+        return precision
+    import torch
+
+    on_gpu = accelerator in ("cuda", "gpu") or (accelerator == "auto" and torch.cuda.is_available())
+    return "16-mixed" if on_gpu else "bf16-mixed"
+
+
+def _parse_devices(devices: str | int) -> str | int:
+    if isinstance(devices, int):
+        return devices
+    text = str(devices).strip()
+    return int(text) if text.isdigit() else text
+
+
+def find_resume_checkpoint(out_dir: Path, resume: str | None) -> Path | None:
+    """The Lightning checkpoint to resume from.
+
+    ``resume="auto"``: the newer of ``OUT/lightning/last.ckpt`` and
+    ``OUT/lightning/on_exception.ckpt``, or ``None`` (fresh start) when neither exists.
+    Any other value is a path that must exist.
+    """
+    if not resume:
+        return None
+    if resume != "auto":
+        path = Path(resume)
+        if not path.is_file():
+            raise FileNotFoundError(f"--resume checkpoint {path} does not exist")
+        return path
+    candidates = [p for p in (out_dir / "lightning" / "last.ckpt",
+                              out_dir / "lightning" / "on_exception.ckpt") if p.is_file()]
+    if not candidates:
+        return None
+    return max(candidates, key=lambda p: p.stat().st_mtime)
+
+
+def _write_json_atomic(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _loggers(out_dir: Path) -> list:
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    loggers = [CSVLogger(save_dir=str(out_dir), name="logs")]
+    if importlib.util.find_spec("tensorboard") or importlib.util.find_spec("tensorboardX"):
+        loggers.append(TensorBoardLogger(save_dir=str(out_dir), name="tb"))
+    return loggers
+
+
+def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool = False) -> TrainResult:
+    """Fit a grasp model as ``config`` says; returns where the checkpoints went.
+
+    ``callbacks`` are extra Lightning callbacks (tests use them to interrupt a run);
+    ``cache_images`` keeps decoded scene images in memory (small datasets).
+    Raises ``KeyboardInterrupt`` if the run was interrupted (its state is in
+    ``OUT/lightning/on_exception.ckpt`` and ``--resume`` continues it).
+    """
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from fvitgrasp import __version__
+    from fvitgrasp.data.cornell import CornellDataset
+    from fvitgrasp.training.data import (
+        GraspEvaluationSet,
+        GraspTrainingSet,
+        InputGeometry,
+        make_loader,
+        split_indices,
+    )
+    from fvitgrasp.training.export import ExceptionCheckpoint, ExportCheckpoints
+    from fvitgrasp.training.module import GraspLitModule
+
+    out_dir = config.out_dir
+    resume_path = find_resume_checkpoint(out_dir, config.resume)
+    if config.resume == "auto" and resume_path is None:
+        print(f"fvitgrasp train: nothing to resume in {out_dir / 'lightning'}; starting fresh")
+    elif config.resume is None and find_resume_checkpoint(out_dir, "auto") is not None:
+        warnings.warn(
+            f"{out_dir} already holds a resumable run; starting a fresh one over it "
+            "(pass --resume to continue the old one instead)",
+            stacklevel=2,
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    L.seed_everything(config.seed, workers=True, verbose=False)
+
+    cornell = CornellDataset(config.dataset, object_ids_path=config.object_ids)
+    train_idx, test_idx = split_indices(
+        cornell, config.split, config.fold, config.folds, config.split_seed
+    )
+    geometry = InputGeometry(config.img_size, config.crop_size)
+    train_set = GraspTrainingSet(
+        cornell, train_idx, geometry, config.head, config.augment, config.positive, cache_images
+    )
+    val_set = GraspEvaluationSet(cornell, test_idx, geometry, cache_images)
+    train_loader = make_loader(train_set, config.batch_size, train=True,
+                               num_workers=config.num_workers, seed=config.seed)
+    val_loader = make_loader(val_set, config.batch_size, train=False,
+                             num_workers=config.num_workers, seed=config.seed)
+
+    module = GraspLitModule(
+        model_name=config.model,
+        head_type=config.head,
+        img_size=config.img_size,
+        lr=config.lr,
+        weight_decay=config.weight_decay,
+        warmup_steps=config.warmup_steps,
+        loss=config.loss,
+        pretrained=None if resume_path else config.pretrained,
+    )
+    metadata = {
+        "fvitgrasp_version": __version__,
+        "model_name": config.model,
+        "head_type": config.head,
+        "img_size": config.img_size,
+        "crop_size": config.crop_size,
+        "split": {
+            "mode": config.split,
+            "fold": config.fold,
+            "folds": config.folds,
+            "seed": config.split_seed,
+            "object_ids": config.object_ids,
+            "dataset_size": len(cornell),
+            "test_scene_ids": [cornell[int(i)].scene_id for i in test_idx],
+        },
+        "train_config": config.to_dict(),
+    }
+    _write_json_atomic(out_dir / "train_config.json", config.to_dict())
+
+    ckpt_dir = out_dir / "lightning"
+    exporter = ExportCheckpoints(out_dir, metadata)
+    all_callbacks = [
+        ModelCheckpoint(dirpath=str(ckpt_dir), save_top_k=0, save_last=True,
+                        every_n_train_steps=config.checkpoint_every, enable_version_counter=False),
+        ExceptionCheckpoint(ckpt_dir / "on_exception.ckpt"),
+        exporter,
+        *callbacks,
+    ]
+    trainer = L.Trainer(
+        max_epochs=config.epochs if config.epochs > 0 else -1,
+        max_steps=config.max_steps,
+        accelerator=config.accelerator,
+        devices=_parse_devices(config.devices),
+        strategy=config.strategy,
+        num_nodes=config.num_nodes,
+        precision=resolve_precision(config.precision, config.accelerator),
+        logger=_loggers(out_dir),
+        callbacks=all_callbacks,
+        check_val_every_n_epoch=config.val_every,
+        num_sanity_val_steps=0,
+        log_every_n_steps=max(1, min(50, len(train_loader))),
+        enable_progress_bar=config.progress_bar,
+        enable_model_summary=False,
+        default_root_dir=str(out_dir),
+    )
+    sigint = signal.getsignal(signal.SIGINT)
+    try:
+        trainer.fit(module, train_loader, val_loader,
+                    ckpt_path=str(resume_path) if resume_path else None)
+    except SystemExit as exc:  # Lightning turns Ctrl-C into sys.exit(1) after saving state
+        if sigint is not None and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, sigint)  # Lightning ignores SIGINT from then on
+        if trainer.interrupted:
+            raise KeyboardInterrupt(
+                f"training interrupted at step {trainer.global_step}; "
+                f"continue with --resume (state in {ckpt_dir})"
+            ) from exc
+        raise
+    # Lightning's own resume checkpoint at the very end, so a finished run can be extended.
+    trainer.save_checkpoint(str(ckpt_dir / "last.ckpt"), weights_only=False)
+    if trainer.is_global_zero:  # finished: an older interruption's state is stale now
+        (ckpt_dir / "on_exception.ckpt").unlink(missing_ok=True)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
+    log_dir = Path(trainer.loggers[0].log_dir) if trainer.loggers else None
+    return TrainResult(
+        out_dir=out_dir,
+        best_path=exporter.best_path,
+        last_path=exporter.last_path,
+        global_step=int(trainer.global_step),
+        best_val_accuracy=exporter.best_score,
+        metrics=metrics,
+        log_dir=log_dir,
+    )

@@ -1,0 +1,104 @@
+"""Round trips of the grasp-target encodings and the image normalisation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fvitgrasp.geometry.rects import GraspRects
+from fvitgrasp.models.encoding import (
+    HEAD_OUTPUT_DIMS,
+    decode_outputs,
+    encode_targets,
+    images_to_tensor,
+    input_affine,
+    output_dim,
+)
+
+HEADS = sorted(HEAD_OUTPUT_DIMS)
+
+
+def _random_rects(rng: np.random.Generator, n: int, size=(224, 160)) -> GraspRects:
+    w, h = size
+    return GraspRects(
+        np.column_stack(
+            [
+                rng.uniform(0, w, n),
+                rng.uniform(0, h, n),
+                rng.uniform(-math.pi / 2, math.pi / 2, n),
+                rng.uniform(5, 80, n),
+                rng.uniform(5, 40, n),
+            ]
+        )
+    )
+
+
+@pytest.mark.parametrize("head", HEADS)
+@pytest.mark.parametrize("size", [(224, 224), (224, 160)])
+def test_round_trip(head, size):
+    rects = _random_rects(np.random.default_rng(1), 50, size)
+    targets = encode_targets(rects, head, size)
+    assert targets.shape == (50, output_dim(head))
+    assert targets.dtype == np.float32
+    back = decode_outputs(targets, head, size)
+    assert back.allclose(rects, atol=1e-3)
+
+
+def test_rect_encoding_values():
+    rects = GraspRects([112.0, 56.0, -math.pi / 4, 44.8, 22.4])
+    t = encode_targets(rects, "rect", (224, 224))[0]
+    np.testing.assert_allclose(t, [0.5, 0.25, -0.5, 0.2, 0.1], atol=1e-6)
+    c = encode_targets(rects, "rect_cossin", (224, 224))[0]
+    np.testing.assert_allclose(c, [0.5, 0.25, 0.0, -1.0, 0.2, 0.1], atol=1e-6)
+
+
+def test_cossin_is_continuous_across_the_angle_seam():
+    """theta just below +pi/2 and at -pi/2 are the same grasp: close in cos/sin, far in raw."""
+    a = GraspRects([[100, 100, math.pi / 2 - 1e-3, 40, 20], [100, 100, -math.pi / 2, 40, 20]])
+    cossin = encode_targets(a, "rect_cossin", (224, 224))
+    raw = encode_targets(a, "rect", (224, 224))
+    assert np.abs(cossin[0] - cossin[1]).max() < 1e-2
+    assert abs(raw[0, 2] - raw[1, 2]) > 1.9
+
+
+def test_decode_accepts_unnormalised_cossin_and_torch():
+    out = torch.tensor([[0.5, 0.5, 0.0, 3.0, 0.2, 0.1]])  # (cos, sin) = 3 * (0, 1)
+    r = decode_outputs(out, "rect_cossin", (100, 100))
+    assert r.theta[0] == pytest.approx(math.pi / 4)
+    assert r.w[0] == pytest.approx(20.0)
+
+
+def test_decode_negative_lengths_are_valid_rects():
+    r = decode_outputs(np.array([0.5, 0.5, 0.1, -0.2, -0.1]), "rect", (100, 100))
+    assert r.w[0] == pytest.approx(20.0) and r.h[0] == pytest.approx(10.0)
+
+
+def test_bad_head_and_shape():
+    with pytest.raises(ValueError, match="unknown head_type"):
+        output_dim("angle")
+    with pytest.raises(ValueError, match=r"\(N, 6\)"):
+        decode_outputs(np.zeros((2, 5)), "rect_cossin", (64, 64))
+
+
+def test_images_to_tensor():
+    img = np.full((8, 6, 3), 255, np.uint8)
+    x = images_to_tensor(img)
+    assert x.shape == (1, 3, 8, 6)
+    np.testing.assert_allclose(x[0, :, 0, 0].numpy(), (1 - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225]), rtol=1e-5)
+    with pytest.raises(ValueError, match="uint8"):
+        images_to_tensor(img.astype(np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        images_to_tensor(np.zeros((8, 6, 4), np.uint8))
+
+
+def test_input_affine_is_centre_crop_and_clips_to_short_side():
+    A = input_affine((640, 480), 224, 360)
+    # the scene centre goes to the input centre; 360 px of scene become 224 px
+    centre = A @ np.array([319.5, 239.5, 1.0])
+    np.testing.assert_allclose(centre[:2], [111.5, 111.5], atol=1.0)
+    assert A[0, 0] == pytest.approx(224 / 360, rel=1e-3)
+    small = input_affine((300, 200), 224, 360)  # crop clipped to 200 px
+    assert small[0, 0] == pytest.approx(224 / 200, rel=1e-3)

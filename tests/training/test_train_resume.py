@@ -1,0 +1,77 @@
+"""Interrupted runs resume from their last state and continue the step count."""
+
+from __future__ import annotations
+
+import json
+
+import lightning as L
+import pytest
+
+from fvitgrasp.training.config import AugmentConfig, TrainConfig
+from fvitgrasp.training.trainer import find_resume_checkpoint, train
+
+
+class StopAt(L.Callback):
+    """Raises ``exc`` once the trainer has completed ``step`` optimiser steps."""
+
+    def __init__(self, step: int, exc: type[BaseException]):
+        self.step, self.exc = step, exc
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step >= self.step:
+            raise self.exc(f"stop at step {trainer.global_step}")
+
+
+class RecordStart(L.Callback):
+    def __init__(self):
+        self.start_step = None
+
+    def on_train_start(self, trainer, pl_module):
+        self.start_step = trainer.global_step
+
+
+def _config(dataset, out, **kw) -> TrainConfig:
+    base = dict(
+        dataset=str(dataset), out=str(out), model="fvit_grasp_tiny", img_size=64, crop_size=240,
+        batch_size=4, max_steps=6, epochs=-1, num_workers=0, progress_bar=False,
+        checkpoint_every=2, augment=AugmentConfig(max_rotation_deg=10, max_translation_px=5),
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("exc", [RuntimeError, KeyboardInterrupt])
+def test_interrupted_run_resumes_from_its_step(cornell_sample_dir, tmp_path, exc):
+    out = tmp_path / "run"
+    expected = KeyboardInterrupt if exc is KeyboardInterrupt else RuntimeError
+    with pytest.raises(expected):
+        train(_config(cornell_sample_dir, out), callbacks=[StopAt(3, exc)])
+    state = find_resume_checkpoint(out, "auto")
+    assert state is not None and state.name == "on_exception.ckpt"
+
+    start = RecordStart()
+    result = train(_config(cornell_sample_dir, out, resume="auto"), callbacks=[start])
+    assert start.start_step == 3
+    assert result.global_step == 6
+    meta = json.loads((out / "last.json").read_text())["metadata"]
+    assert meta["global_step"] == 6
+    assert not (out / "lightning" / "on_exception.ckpt").exists()  # stale state removed
+
+
+def test_finished_run_can_be_extended(cornell_sample_dir, tmp_path):
+    out = tmp_path / "run"
+    first = train(_config(cornell_sample_dir, out, max_steps=2))
+    assert first.global_step == 2
+    start = RecordStart()
+    second = train(_config(cornell_sample_dir, out, max_steps=4, resume="auto"), callbacks=[start])
+    assert start.start_step == 2 and second.global_step == 4
+
+
+def test_resume_path_must_exist(cornell_sample_dir, tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        train(_config(cornell_sample_dir, tmp_path, resume=str(tmp_path / "nope.ckpt")))
+
+
+def test_resume_auto_without_state_starts_fresh(tmp_path):
+    assert find_resume_checkpoint(tmp_path, "auto") is None
+    assert find_resume_checkpoint(tmp_path, None) is None
