@@ -1,0 +1,121 @@
+"""evaluate(): rectangle-metric scoring, splits, k-fold means and figures.
+
+The checkpoints here are "oracles": a tiny model whose last head layer is zeroed and whose
+bias encodes one known rectangle, so every image gets the same, known prediction and the
+expected verdicts follow from the labels alone.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from fvitgrasp.data.cornell import CornellDataset
+from fvitgrasp.evaluation.evaluate import evaluate, score_scene, write_report
+from fvitgrasp.geometry.rects import GraspRects
+from fvitgrasp.models.checkpoint_io import save_checkpoint
+from fvitgrasp.models.encoding import encode_targets, input_affine
+from fvitgrasp.models.registry import create_model
+
+IMG, CROP = 64, 240
+
+
+def oracle_checkpoint(path, rect_scene: GraspRects, split: dict | None = None, head="rect_cossin"):
+    """A checkpoint that predicts ``rect_scene`` (pixels of a 640x480 scene) for every image."""
+    A = input_affine((640, 480), IMG, CROP)
+    target = encode_targets(rect_scene.transformed(A), head, (IMG, IMG))[0]
+    model = create_model("fvit_grasp_tiny", head_type=head, img_size=IMG)
+    last = model.head.mlp[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.as_tensor(target))
+    meta = {"head_type": head, "img_size": IMG, "crop_size": CROP}
+    if split is not None:
+        meta["split"] = split
+    return save_checkpoint(path, model, meta)
+
+
+@pytest.fixture(scope="module")
+def sample(cornell_sample_dir):
+    return CornellDataset(cornell_sample_dir)
+
+
+def test_score_scene():
+    gt = GraspRects([[100, 100, 0.0, 40, 20], [300, 300, 1.0, 40, 20]])
+    hit = score_scene(GraspRects([101, 100, 0.1, 40, 20]), gt)
+    assert hit["success"] and hit["best_iou"] > 0.8 and hit["angle_diff_deg"] == pytest.approx(np.degrees(0.1))
+    turned = score_scene(GraspRects([100, 100, 0.7, 40, 20]), gt)  # 40 deg off the overlapping one
+    assert not turned["success"] and turned["angle_diff_deg_at_best_iou"] == pytest.approx(np.degrees(0.7))
+
+
+def test_oracle_on_all_scenes(sample, cornell_sample_dir, tmp_path):
+    target = sample[0].positives[[0]]
+    ckpt = oracle_checkpoint(tmp_path / "oracle.safetensors", target)
+    report = evaluate(ckpt, cornell_sample_dir, split="all", progress=False, figures_dir=tmp_path / "fig")
+    assert report["split"] == "all" and report["n_images"] == len(sample)
+    by_id = {r["scene_id"]: r for r in report["images"]}
+    first = by_id[sample[0].scene_id]
+    assert first["success"] and first["best_iou"] > 0.99 and first["angle_diff_deg"] < 0.1
+    np.testing.assert_allclose(first["predicted"], target.array[0], atol=1e-3)
+    # every verdict agrees with scoring the known prediction directly
+    for scene in sample:
+        assert by_id[scene.scene_id]["success"] == score_scene(target, scene.positives)["success"]
+    assert report["accuracy"] == pytest.approx(np.mean([r["success"] for r in report["images"]]))
+    names = sorted(p.split("/")[-1] for p in report["figures"])
+    assert "successes.png" in names
+    grid = Image.open(report["figures"][0])
+    assert grid.size[0] >= 256
+    out = write_report(report, tmp_path / "r" / "report.json")
+    assert json.loads(out.read_text())["n_images"] == len(sample)
+
+
+def test_recorded_split_is_the_default(sample, cornell_sample_dir, tmp_path):
+    split = {"mode": "image", "fold": 3, "folds": 5, "seed": 0, "dataset_size": len(sample)}
+    ckpt = oracle_checkpoint(tmp_path / "m.safetensors", sample[0].positives[[0]], split)
+    report = evaluate(ckpt, cornell_sample_dir, progress=False)
+    assert report["split"] == "image" and report["n_images"] == 2
+    assert report["folds"][0]["fold"] == 3
+    other = evaluate(ckpt, cornell_sample_dir, split="image", fold=1, progress=False)
+    assert {r["scene_id"] for r in other["images"]}.isdisjoint({r["scene_id"] for r in report["images"]})
+    with pytest.warns(UserWarning, match="object-wise"):
+        mixed = evaluate(ckpt, cornell_sample_dir, split="object", progress=False)
+    assert mixed["warnings"]
+
+
+def test_kfold_mean_over_fold_checkpoints(sample, cornell_sample_dir, tmp_path):
+    for k in range(5):
+        split = {"mode": "image", "fold": k, "folds": 5, "seed": 0}
+        # each fold's oracle predicts the first positive of a different scene
+        oracle_checkpoint(tmp_path / f"fold{k}" / "best.safetensors", sample[2 * k].positives[[0]], split)
+    report = evaluate(tmp_path, cornell_sample_dir, split="kfold", progress=False)
+    assert report["split"] == "kfold" and len(report["folds"]) == 5
+    assert report["n_images"] == len(sample)
+    assert sorted(r["scene_id"] for r in report["images"]) == sample.scene_ids  # each scene once
+    accs = [f["accuracy"] for f in report["folds"]]
+    assert report["accuracy"] == pytest.approx(np.mean(accs))
+    assert report["accuracy_std"] == pytest.approx(np.std(accs))
+
+
+def test_kfold_rejects_duplicate_folds_and_empty_folders(sample, cornell_sample_dir, tmp_path):
+    split = {"mode": "image", "fold": 0, "folds": 5, "seed": 0}
+    a = oracle_checkpoint(tmp_path / "a.safetensors", sample[0].positives[[0]], split)
+    b = oracle_checkpoint(tmp_path / "b.safetensors", sample[0].positives[[0]], split)
+    with pytest.raises(ValueError, match="two checkpoints for fold 0"):
+        evaluate([a, b], cornell_sample_dir, split="kfold", progress=False)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        evaluate(tmp_path / "missing.safetensors", cornell_sample_dir, split="kfold", progress=False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"fold\*"):
+        evaluate(tmp_path / "empty", cornell_sample_dir, split="kfold", progress=False)
+
+
+def test_checkpoint_without_split_needs_a_fold(sample, cornell_sample_dir, tmp_path):
+    ckpt = oracle_checkpoint(tmp_path / "m.safetensors", sample[0].positives[[0]])
+    with pytest.raises(ValueError, match="fold"):
+        evaluate(ckpt, cornell_sample_dir, split="image", progress=False)
+    report = evaluate(ckpt, cornell_sample_dir, split="image", fold=0, progress=False)
+    assert report["n_images"] == 2

@@ -1,0 +1,130 @@
+"""GraspDetector: input checks, the input map and its inverse, checkpoint loading."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from fvitgrasp.geometry.rects import GraspRects
+from fvitgrasp.inference import GraspDetector
+from fvitgrasp.models.checkpoint_io import save_checkpoint
+from fvitgrasp.models.encoding import encode_targets
+from fvitgrasp.models.registry import create_model
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+class ConstantModel(nn.Module):
+    """Outputs the same head vector for every image (a known answer for the geometry)."""
+
+    def __init__(self, vector: np.ndarray):
+        super().__init__()
+        self.register_buffer("vector", torch.as_tensor(vector, dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        assert x.ndim == 4 and x.shape[1] == 3 and x.dtype == torch.float32
+        return self.vector.expand(x.shape[0], -1)
+
+
+def _constant_detector(rect_input: GraspRects, head: str, img_size=64, crop_size=240) -> GraspDetector:
+    vec = encode_targets(rect_input, head, (img_size, img_size))[0]
+    return GraspDetector(ConstantModel(vec), head, img_size, crop_size)
+
+
+@pytest.mark.parametrize("head", ["rect", "rect_cossin", "polygon"])
+def test_prediction_is_mapped_back_to_image_pixels(head):
+    # a rectangle at the input centre, 16 x 8 input pixels, 0.3 rad
+    rect_input = GraspRects([31.5, 31.5, 0.3, 16.0, 8.0])
+    det = _constant_detector(rect_input, head)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    pred = det.predict(rgb)
+    assert len(pred) == 1
+    scale = 240 / 64  # crop of 240 scene px -> 64 input px
+    expected = GraspRects([319.5, 239.5, 0.3, 16 * scale, 8 * scale])
+    assert pred.allclose(expected, atol=1e-3), pred
+
+
+def test_crop_is_clipped_to_small_images_and_batches_mix_sizes():
+    rect_input = GraspRects([31.5, 31.5, -1.0, 32.0, 16.0])
+    det = _constant_detector(rect_input, "rect_cossin", crop_size=240)
+    small = np.zeros((100, 160, 3), np.uint8)  # short side 100 < crop 240
+    big = np.zeros((480, 640, 3), np.uint8)
+    a, b = det.predict_batch([small, big], batch_size=1)
+    assert a.allclose(GraspRects([79.5, 49.5, -1.0, 50.0, 25.0]), atol=1e-3)
+    assert b.cx[0] == pytest.approx(319.5) and b.w[0] == pytest.approx(120.0)
+
+
+@pytest.mark.parametrize(
+    "image, match",
+    [
+        (np.zeros((48, 64, 3), np.float32), "uint8"),
+        (np.zeros((48, 64, 4), np.uint8), "3 colour channels"),
+        (np.zeros((48, 64), np.uint8), "3 dimensions"),
+        (np.zeros((2, 48, 64, 3), np.uint8), "3 dimensions"),
+        (np.zeros((0, 64, 3), np.uint8), "empty"),
+        ([[0, 0, 0]], "numpy array"),
+    ],
+)
+def test_bad_images_are_clear_value_errors(image, match):
+    det = _constant_detector(GraspRects([31.5, 31.5, 0.0, 16.0, 8.0]), "rect")
+    with pytest.raises(ValueError, match=match):
+        det.predict(image)
+
+
+def test_predict_batch_rejects_an_array_and_names_the_bad_item():
+    det = _constant_detector(GraspRects([31.5, 31.5, 0.0, 16.0, 8.0]), "rect")
+    good = np.zeros((48, 64, 3), np.uint8)
+    with pytest.raises(ValueError, match="list"):
+        det.predict_batch(good)
+    with pytest.raises(ValueError, match=r"images\[1\]"):
+        det.predict_batch([good, good[..., :2]])
+
+
+def test_from_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    path = save_checkpoint(tmp_path / "m.safetensors", model,
+                           {"head_type": "rect_cossin", "img_size": 64, "crop_size": 200})
+    det = GraspDetector.from_checkpoint(path)
+    assert (det.head_type, det.img_size, det.crop_size) == ("rect_cossin", 64, 200)
+    rgb = np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    p1, p2 = det.predict(rgb), det.predict(rgb)
+    assert p1.allclose(p2)  # eval mode: deterministic
+    assert np.all(np.isfinite(p1.array))
+    assert -math.pi / 2 <= p1.theta[0] < math.pi / 2
+
+
+def test_checkpoint_without_crop_uses_the_short_side(tmp_path):
+    model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
+    path = save_checkpoint(tmp_path / "m.safetensors", model, {})
+    det = GraspDetector.from_checkpoint(path)
+    assert det.img_size == 64 and det.crop_size is None
+    A = det.input_map((640, 480))
+    assert A[0, 0] == pytest.approx(64 / 480)
+
+
+def test_checkpoint_of_another_configuration_lists_keys(tmp_path):
+    model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
+    path = save_checkpoint(tmp_path / "m.safetensors", model, {"crop_size": 240})
+    sidecar = tmp_path / "m.json"
+    data = json.loads(sidecar.read_text())
+    data["model_config"]["head_type"] = "polygon"  # 8 outputs, the weights have 5
+    sidecar.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="head"):
+        GraspDetector.from_checkpoint(path)
+
+
+def test_missing_checkpoint(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        GraspDetector.from_checkpoint(tmp_path / "nope.safetensors")
