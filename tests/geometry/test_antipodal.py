@@ -197,6 +197,26 @@ def test_object_thinner_than_the_closed_pads_is_rejected():
     np.testing.assert_allclose(ev.width[0], thickness, atol=1e-6)
 
 
+def test_approach_and_width_filters(box):
+    p_W, n_W, curv, R_WB, centre = box
+    down = _pose_with_tips_at(R_WB[:, 0], centre[:2], 0.05)
+    # The same grasp approached horizontally: rotate about the closing axis by 90 degrees.
+    side = down.copy()
+    side[:3, 1], side[:3, 2] = down[:3, 2], -down[:3, 1]
+    side[:3, 3] = centre - WSG_50.finger_tip_y * 0.5 * side[:3, 1]
+    ev = evaluate_grasps(p_W, n_W, np.stack([down, side]), WSG_50, min_top_down=0.2)
+    assert ev.reason[0] == "" and ev.reason[1] == "approach_direction"
+    # Across the 6 cm faces: a 7 cm minimum width rejects it, 5 cm keeps it.
+    assert evaluate_grasps(p_W, n_W, down, WSG_50, min_width=0.07).reason[0] == "too_thin"
+    assert evaluate_grasps(p_W, n_W, down, WSG_50, min_width=0.05).valid[0]
+    grasps = sample_antipodal_grasps(
+        p_W, n_W, WSG_50, np.random.default_rng(4), n_seeds=60, obstacles_W=FLOOR, curvature=curv,
+        min_width=0.05, min_top_down=0.9, max_grasps=20,
+    )
+    assert len(grasps) > 0 and np.all(grasps.width >= 0.05) and np.all(grasps.top_down >= 0.9)
+    assert grasps.rejected["too_thin"] > 0  # the 4 cm grasps were there to be rejected
+
+
 def test_obstacle_check_is_exact_for_a_tilted_gripper():
     """The separating-axis test agrees with the lowest gripper corner against the floor."""
     # A single far-away point keeps the cloud check out of the way; rejection order puts

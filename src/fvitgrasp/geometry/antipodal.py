@@ -16,12 +16,14 @@ all candidates are checked at once:
 3. **Reject** a candidate when a cloud point lies inside a finger (fully open) or the palm,
    optionally swept back along ``-y_G`` by ``approach_distance`` (the last stretch of the
    approach); when one of those boxes overlaps a world obstacle box (bin floor, walls:
-   exact separating-axis test, checked first because it is cheap); when the pads' contact region holds fewer than
-   ``min_contact_points`` points; or when the object there is thinner than the closed pads.
+   exact separating-axis test, checked first because it is cheap); when the pads' contact
+   region (the last stretch of the fingers) holds fewer than ``min_contact_points`` points;
+   when the object between the jaws is thinner than the closed pads (or ``min_width``); or,
+   with ``min_top_down``, when it approaches too far from straight down.
 4. **Score** ``antipodality + top_down_weight * top_down - offcentre_weight * offcentre``:
    ``antipodality`` is the mean over the two jaws of the mean ``w_i (n_i . x_G)^2`` of the
-   points next to that jaw in the contact region (within ``contact_band`` of the object's
-   extreme there), counting only normals that face that jaw (``n_i . x_G < 0`` at the left
+   points next to that jaw (in front of the pads, within ``contact_band`` of the object's
+   extreme along ``x_G`` in the closing region, where the closing jaw stops), counting only normals that face that jaw (``n_i . x_G < 0`` at the left
    jaw, ``> 0`` at the right one; normals oriented towards the camera point out of the
    material): 1 when both jaws press on surfaces perpendicular to the closing axis, at most
    0.5 when only one jaw's surface is seen, as with a single camera. PCA normals on an edge
@@ -30,9 +32,9 @@ all candidates are checked at once:
    (``pointcloud.estimate_normals_and_curvature``), the weight ``w_i`` (1 below
    ``max_curvature / 2``, linearly down to 0 at ``max_curvature``) discounts them, and seeds
    are drawn only where ``w_i > 0``; without it every ``w_i = 1``.
-   ``top_down = y_G . (-z_W)`` prefers approaching from above; ``offcentre`` is the
-   contact points' mean |z_G| offset from the fingers' mid-plane relative to half the
-   finger width.
+   ``top_down = y_G . (-z_W)`` prefers approaching from above; ``offcentre`` is those
+   jaw points' mean |z_G| offset from the fingers' mid-plane relative to half the finger
+   width.
 
 The cloud and its normals must be in the world frame W (``z_W`` up). Gripper dimensions come
 from a :class:`~fvitgrasp.geometry.gripper.GripperSpec`; G is its frame (see that module).
@@ -57,6 +59,7 @@ __all__ = [
 
 #: Why a candidate was rejected, in the order the checks are reported (first failing wins).
 REJECT_REASONS = (
+    "approach_direction",
     "empty_closing_region",
     "obstacle_collision",
     "cloud_collision",
@@ -72,8 +75,8 @@ class GraspEvaluation:
     ``X_WG`` are the (re-centred) candidate poses, ``valid`` says which passed every check,
     ``reason`` names the first failed check (``""`` when valid, else one of
     ``REJECT_REASONS``); ``score`` is ``-inf`` for rejected candidates. ``width`` is the
-    object's extent along ``x_G`` in the contact region (m), ``n_contact`` the number of
-    cloud points there. The contact terms (``antipodality``, ``offcentre``, ``width``,
+    object's extent along ``x_G`` between the jaws (closing region, m), ``n_contact`` the
+    number of cloud points in front of the pads (contact region). The contact terms (``antipodality``, ``offcentre``, ``width``,
     ``n_contact``) are computed only for candidates that pass the emptiness and collision
     checks and are 0 for the others.
     """
@@ -101,8 +104,9 @@ class AntipodalGrasps:
     """The best K grasps, best first. ``X_WG`` (K, 4, 4) poses of the gripper frame G in W
     (centred on the object along the closing axis), ``score`` (K,) and its terms
     ``antipodality``, ``top_down``, ``offcentre`` (see the module docstring), ``width`` (K,)
-    the object's extent between the pads (m; ``gripper.opening_for_width(width)`` is the
-    joint width at contact), ``n_contact`` points between the pads, and where each came
+    the object's extent along ``x_G`` between the jaws (m; ``gripper.opening_for_width(width)``
+    is the joint width at which the pads touch it), ``n_contact`` points in front of the
+    pads, and where each came
     from: ``seed_index`` into the cloud, ``roll`` (rad) and ``depth`` (m).
 
     ``n_evaluated`` candidates were checked; ``rejected`` counts them by reason, so an empty
@@ -284,6 +288,8 @@ def evaluate_grasps(
     recentre: bool = True,
     approach_distance: float = 0.0,
     min_contact_points: int = 5,
+    min_width: float | None = None,
+    min_top_down: float = -1.0,
     contact_band: float = 0.005,
     top_down_weight: float = 0.5,
     offcentre_weight: float = 0.1,
@@ -297,6 +303,10 @@ def evaluate_grasps(
     ``x_G`` to centre the points between the jaws (returned in the result's ``X_WG``).
     ``approach_distance`` (m) sweeps the gripper's boxes back along ``-y_G`` for both the
     cloud and the obstacle checks (the straight final approach from the pre-grasp pose).
+    ``min_top_down`` rejects approaches with ``y_G . (-z_W)`` below it ("approach_direction",
+    e.g. 0.2 keeps only approaches from above); ``min_width`` (m, default: the closed pads'
+    gap) rejects objects thinner than that between the jaws ("too_thin"; with one camera a
+    raise to about a centimetre drops candidates that hold a single visible face).
     Candidates are processed in chunks of about ``max_chunk_elements`` candidate-point
     pairs to bound memory.
     """
@@ -319,6 +329,7 @@ def evaluate_grasps(
     if approach_distance < 0:
         raise ValueError(f"approach_distance must be >= 0, found {approach_distance}")
     obstacles = _as_obstacles(obstacles_W)
+    min_width = gripper.pad_gap(0.0) if min_width is None else float(min_width)
     weight = _contact_weight(curvature, max_curvature, len(p_W)).astype(np.float32)
 
     C, N = len(X_WG), len(p_W)
@@ -365,9 +376,10 @@ def evaluate_grasps(
         # A box translated along its own y axis sweeps exactly a longer box: checking the
         # swept boxes covers the whole straight approach, not just its two ends.
         hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], obstacles)
+        from_below = -R[:, 2, 1] < min_top_down
 
         # Each further stage only looks at the candidates the previous one kept.
-        rows = np.flatnonzero(has_points & ~hits_obstacle)
+        rows = np.flatnonzero(has_points & ~hits_obstacle & ~from_below)
         x, y, z, nx = x[rows], y[rows], z[rows], nx[rows]
         slabs: dict[tuple[float, ...], np.ndarray] = {}
         hit = np.zeros(len(rows), dtype=bool)
@@ -381,9 +393,14 @@ def evaluate_grasps(
         x, y, z, nx = x[keep], y[keep], z[keep], nx[keep]
         in_contact = _box_mask(x, y, z, contact, {})
         count_a = in_contact.sum(axis=1)
-        some = count_a > 0
-        cmin = np.where(in_contact, x, np.inf).min(axis=1)
-        cmax = np.where(in_contact, x, -np.inf).max(axis=1)
+        # The jaws stop at the object's extremes in the whole closing region (the fingers
+        # are rigid plates); that is also where a camera that misses the far face still
+        # sees the object's full width (e.g. its top face between the jaws). The jaws'
+        # contacts are the points in front of the pads near those extremes.
+        between = _box_mask(x, y, z, closing, {})
+        some = between.any(axis=1)
+        cmin = np.where(between, x, np.inf).min(axis=1)
+        cmax = np.where(between, x, -np.inf).max(axis=1)
         cmin, cmax = np.where(some, cmin, 0.0), np.where(some, cmax, 0.0)
         left = in_contact & (x <= (cmin + contact_band)[:, None])
         right = in_contact & (x >= (cmax - contact_band)[:, None])
@@ -393,7 +410,8 @@ def evaluate_grasps(
         faces_right = np.maximum(nx, 0) ** 2 * weight[None, :]
         a_left = np.where(left, faces_left, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
         a_right = np.where(right, faces_right, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
-        zmean = np.where(in_contact, z, 0).sum(axis=1, dtype=float) / np.maximum(count_a, 1)
+        touching = left | right
+        zmean = np.where(touching, z, 0).sum(axis=1, dtype=float) / np.maximum(touching.sum(axis=1), 1)
 
         count = np.zeros(len(R), dtype=int)
         w = np.zeros(len(R))
@@ -405,11 +423,12 @@ def evaluate_grasps(
         off[alive] = np.abs(zmean) / finger_half_z
 
         checks = (
+            from_below,
             ~has_points,
             hits_obstacle,
             collides,
             count < min_contact_points,
-            w < gripper.pad_gap(0.0),
+            w < min_width,
         )
         code = np.full(len(R), -1, dtype=int)
         for i in reversed(range(len(checks))):  # first failing check wins
@@ -469,9 +488,12 @@ def sample_antipodal_grasps(
     ``n_rotations == 1``), times ``len(depths)`` finger depths (m past the seed). With
     ``curvature`` (N,), seeds come only from points whose surface variation is below
     ``max_curvature`` (edges have no trustworthy normal to close along).
-    ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``, ``approach_distance``,
-    ``min_contact_points``, ``contact_band``, ``top_down_weight``, ``offcentre_weight``) go to
-    :func:`evaluate_grasps`.
+    ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``,
+    ``approach_distance``, ``min_contact_points``, ``min_width``, ``min_top_down``,
+    ``contact_band``, ``top_down_weight``, ``offcentre_weight``, ``max_chunk_elements``) go
+    to :func:`evaluate_grasps`. Filters passed here act before the best ``max_grasps`` are
+    chosen, so they never empty an otherwise non-empty result the way filtering the
+    returned grasps afterwards can.
     """
     p_W = _as_cloud(p_W, "p_W")
     n_W = _as_cloud(n_W, "n_W")
@@ -485,8 +507,8 @@ def sample_antipodal_grasps(
     if len(depths) == 0 or np.any(depths < 0) or np.any(depths > gripper.finger_size[1]):
         raise ValueError(f"depths must be 1+ values in [0, finger length {gripper.finger_size[1]}], found {depths.tolist()}")
     unknown = set(scoring) - {
-        "recentre", "approach_distance", "min_contact_points", "contact_band",
-        "top_down_weight", "offcentre_weight", "max_chunk_elements",
+        "recentre", "approach_distance", "min_contact_points", "min_width", "min_top_down",
+        "contact_band", "top_down_weight", "offcentre_weight", "max_chunk_elements",
     }
     if unknown:
         raise TypeError(f"unknown scoring option(s): {sorted(unknown)}")
