@@ -81,6 +81,9 @@ def test_recorded_split_is_the_default(sample, cornell_sample_dir, tmp_path):
     assert report["folds"][0]["fold"] == 3
     other = evaluate(ckpt, cornell_sample_dir, split="image", fold=1, progress=False)
     assert {r["scene_id"] for r in other["images"]}.isdisjoint({r["scene_id"] for r in report["images"]})
+    trained_on = evaluate(ckpt, cornell_sample_dir, split="train", progress=False)
+    assert trained_on["split"] == "train" and trained_on["n_images"] == 8
+    assert {r["scene_id"] for r in trained_on["images"]}.isdisjoint({r["scene_id"] for r in report["images"]})
     with pytest.warns(UserWarning, match="object-wise"):
         mixed = evaluate(ckpt, cornell_sample_dir, split="object", progress=False)
     assert mixed["warnings"]

@@ -14,7 +14,8 @@ green, prediction red) of successes and failures.
 --split image|object scores the held-out fold (by default the fold recorded in the
 checkpoint); --split kfold takes one checkpoint per fold (several paths, or a folder of
 fold*/best.safetensors from `fvitgrasp train --fold all`) and reports the mean over folds;
---split all scores every scene.
+--split all scores every scene; --split train the scenes the checkpoint trained on (a
+fit diagnostic).
 """
 
 
@@ -28,7 +29,7 @@ def register(subparsers) -> None:
     p.add_argument("checkpoint", nargs="+", metavar="CHECKPOINT",
                    help="a .safetensors checkpoint (several, or a folder of fold*/, for --split kfold)")
     p.add_argument("--dataset", required=True, metavar="ROOT", help="dataset folder in the Cornell layout")
-    p.add_argument("--split", choices=("image", "object", "kfold", "all"), default=None,
+    p.add_argument("--split", choices=("image", "object", "kfold", "all", "train"), default=None,
                    help="which scenes to score (default: the split recorded in the checkpoint)")
     p.add_argument("--fold", type=int, default=None,
                    help="held-out fold for --split image|object (default: the checkpoint's fold)")

@@ -170,6 +170,8 @@ def handle(args: argparse.Namespace) -> int:
         runs = [(args.fold, args.out)]
     for fold, out in runs:
         result = train(config_from_args(args, fold, out))
+        if not result.is_global_zero:
+            continue
         acc = result.best_val_accuracy
         print(
             f"fold {fold}: {result.global_step} steps, best val accuracy "

@@ -15,6 +15,8 @@ Splits:
   as ``fvitgrasp train --fold all`` writes); each is scored on its own held-out fold and the
   report's ``accuracy`` is the mean over folds (with their standard deviation).
 - ``"all"``: every scene (e.g. a synthetic dataset no model was trained on).
+- ``"train"``: the scenes the checkpoint was *trained* on (the complement of its recorded
+  held-out fold), un-augmented: a fit diagnostic, not a result to report.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 
 from fvitgrasp.geometry.metric import angle_difference, grasp_success, iou_matrix
 
-SPLITS = ("image", "object", "kfold", "all")
+SPLITS = ("image", "object", "kfold", "all", "train")
 IOU_THRESHOLD = 0.25
 ANGLE_THRESHOLD_DEG = 30.0
 
@@ -166,7 +168,7 @@ def evaluate(
         else:
             fold_id, n_folds, seed, recorded_mode = _split_settings(meta, path, fold if split != "kfold" else None,
                                                                     folds, split_seed)
-            mode = recorded_mode if split in (None, "kfold") else split
+            mode = recorded_mode if split in (None, "kfold", "train") else split
             if mode is None:
                 raise ValueError(f"checkpoint {path} records no split mode; pass split='image' or 'object'")
             if recorded_mode is not None and mode != recorded_mode:
@@ -184,7 +186,9 @@ def evaluate(
                 if fold_id in seen_folds:
                     raise ValueError(f"kfold: two checkpoints for fold {fold_id} (second: {path})")
                 seen_folds.add(fold_id)
-            _, indices = split_indices(dataset, mode, fold_id, n_folds, seed)
+            train_idx, indices = split_indices(dataset, mode, fold_id, n_folds, seed)
+            if split == "train":
+                indices = train_idx
             if resolved_split is None:
                 resolved_split = mode
         results = _evaluate_one(detector, dataset, indices, batch_size, progress,

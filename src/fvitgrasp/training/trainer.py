@@ -44,6 +44,7 @@ class TrainResult:
     best_val_accuracy: float | None
     metrics: dict[str, float] = field(default_factory=dict)
     log_dir: Path | None = None
+    is_global_zero: bool = True  # False in the other processes of a DDP run
 
 
 def resolve_precision(precision: str, accelerator: str) -> str:
@@ -239,4 +240,5 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         best_val_accuracy=exporter.best_score,
         metrics=metrics,
         log_dir=log_dir,
+        is_global_zero=trainer.is_global_zero,
     )

@@ -1,0 +1,112 @@
+"""Trainer options: ImageNet init from an official checkpoint, mixed precision, settings checks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fvitgrasp.data.cornell import CornellDataset
+from fvitgrasp.training.config import TrainConfig
+from fvitgrasp.training.data import GraspTrainingSet, InputGeometry, split_indices
+from fvitgrasp.training.module import GraspLitModule, warmup_cosine
+from fvitgrasp.training.trainer import resolve_precision, train
+
+
+def test_pretrained_backbone_is_the_official_checkpoint(litv2_reference_dir):
+    path = litv2_reference_dir / "litv2_tiny_official.pth"
+    official = torch.load(path, weights_only=True, map_location="cpu")["model"]
+    module = GraspLitModule("fvit_grasp_tiny", "rect", img_size=64, pretrained=str(path))
+    own = module.model.backbone.state_dict()
+    shared = [k for k in official if k in own]
+    assert len(shared) > 50
+    for k in shared:
+        torch.testing.assert_close(own[k], official[k], msg=k)
+
+
+def test_pretrained_is_refused_for_resnet():
+    with pytest.raises(ValueError, match="no LITv2 backbone"):
+        GraspLitModule("resnet50", "rect", img_size=64, pretrained="x.pth")
+
+
+def test_bf16_mixed_run_exports_finite_weights(cornell_sample_dir, tmp_path):
+    from safetensors.torch import load_file
+
+    result = train(TrainConfig(
+        dataset=str(cornell_sample_dir), out=str(tmp_path), model="fvit_grasp_tiny", img_size=64,
+        crop_size=240, batch_size=4, max_steps=2, epochs=-1, num_workers=0, progress_bar=False,
+        precision="mixed", accelerator="cpu",
+    ))
+    assert result.global_step == 2
+    weights = load_file(str(result.last_path))
+    floats = [t for t in weights.values() if t.is_floating_point()]
+    assert floats and all(t.dtype == torch.float32 and torch.isfinite(t).all() for t in floats)
+    config = json.loads((tmp_path / "train_config.json").read_text())
+    assert config["precision"] == "mixed"
+
+
+def test_resolve_precision():
+    assert resolve_precision("mixed", "cpu") == "bf16-mixed"
+    assert resolve_precision("mixed", "cuda") == "16-mixed"
+    assert resolve_precision("32-true", "cpu") == "32-true"
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp8", "cpu")
+
+
+def test_warmup_cosine_schedule():
+    assert warmup_cosine(0, 10, 100) == pytest.approx(0.1)
+    assert warmup_cosine(9, 10, 100) == pytest.approx(1.0)
+    assert warmup_cosine(10, 10, 100) == pytest.approx(1.0)
+    assert warmup_cosine(55, 10, 100) == pytest.approx(0.5)
+    assert warmup_cosine(100, 10, 100) == pytest.approx(0.0)
+    assert warmup_cosine(0, 0, 100) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(img_size=100), "multiple of 32"),
+        (dict(head="angle"), "head"),
+        (dict(split="kfold"), "split"),
+        (dict(fold=5), "fold"),
+        (dict(epochs=-1, max_steps=-1), "epochs"),
+    ],
+)
+def test_bad_config(kw, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(dataset="d", out="o", **kw)
+
+
+def test_config_round_trip():
+    cfg = TrainConfig(dataset="d", out="o", head="polygon", fold=2)
+    again = TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg
+    with pytest.raises(ValueError, match="unknown TrainConfig keys"):
+        TrainConfig.from_dict({**cfg.to_dict(), "lr_max": 1})
+
+
+def test_splits_partition_and_object_blocks(cornell_sample_dir):
+    ds = CornellDataset(cornell_sample_dir)
+    for mode in ("image", "object"):
+        tests = [split_indices(ds, mode, k, 5)[1] for k in range(5)]
+        assert sorted(np.concatenate(tests).tolist()) == list(range(len(ds)))
+        train_idx, test_idx = split_indices(ds, mode, 0, 5)
+        assert set(train_idx).isdisjoint(test_idx)
+    with pytest.raises(ValueError, match="fewer than folds"):
+        split_indices(ds, "image", 0, 11)
+
+
+def test_training_samples_vary_per_draw_and_stay_in_frame(cornell_sample_dir):
+    ds = CornellDataset(cornell_sample_dir)
+    tset = GraspTrainingSet(ds, np.arange(3), InputGeometry(64, 240), "rect", cache_images=True)
+    torch.manual_seed(0)
+    draws = [tset[0] for _ in range(6)]
+    targets = torch.stack([y for _, y in draws])
+    assert targets.shape == (6, 5)
+    assert (targets[1:] - targets[0]).abs().max() > 1e-3  # new positive / augmentation each draw
+    assert ((targets[:, :2] >= 0) & (targets[:, :2] <= 1)).all()  # grasp centres inside the input
+    torch.manual_seed(0)
+    again = torch.stack([tset[0][1] for _ in range(6)])
+    torch.testing.assert_close(again, targets)  # reproducible from the torch seed
