@@ -20,21 +20,26 @@ all candidates are checked at once:
    region (the last stretch of the fingers) holds fewer than ``min_contact_points`` points;
    when the object between the jaws is thinner than the closed pads (or ``min_width``); or,
    with ``min_top_down``, when it approaches too far from straight down.
-4. **Score** ``antipodality + top_down_weight * top_down - offcentre_weight * offcentre``:
-   ``antipodality`` is the mean over the two jaws of the mean ``w_i (n_i . x_G)^2`` of the
-   points next to that jaw (in front of the pads, within ``contact_band`` of the object's
-   extreme along ``x_G`` in the closing region, where the closing jaw stops), counting only normals that face that jaw (``n_i . x_G < 0`` at the left
-   jaw, ``> 0`` at the right one; normals oriented towards the camera point out of the
-   material): 1 when both jaws press on surfaces perpendicular to the closing axis, at most
-   0.5 when only one jaw's surface is seen, as with a single camera. PCA normals on an edge
-   bisect its two faces and so look antipodal to a closing axis across the edge; when the
-   caller passes each point's surface variation
-   (``pointcloud.estimate_normals_and_curvature``), the weight ``w_i`` (1 below
-   ``max_curvature / 2``, linearly down to 0 at ``max_curvature``) discounts them, and seeds
-   are drawn only where ``w_i > 0``; without it every ``w_i = 1``.
-   ``top_down = y_G . (-z_W)`` prefers approaching from above; ``offcentre`` is those
-   jaw points' mean |z_G| offset from the fingers' mid-plane relative to half the finger
-   width.
+4. **Score** ``antipodality + top_down_weight * top_down - offcentre_weight * offcentre``.
+   *antipodality* is the mean over the two jaws of the mean over that jaw's contact points
+   of ``w_i * clip((c_i - cos a) / (1 - cos a), 0, 1)``: ``c_i`` is the cosine between the
+   point's outward normal and the direction the jaw pushes from (``-x_G`` at the left jaw,
+   ``+x_G`` at the right), so a normal along the axis counts 1 and one at
+   ``a = max_contact_angle_deg`` (default 30, inside a friction cone of mu = 0.58) or more
+   counts 0. A jaw's contact points are the points in front of its pad within
+   ``contact_band`` of the object's extreme along ``x_G`` in the closing region (where the
+   closing jaw stops). Normals oriented towards the camera point out of the material, so
+   the sign matters: a single visible face seen by both jaws' bands scores for one jaw
+   only. Results: 1 when both jaws press on faces perpendicular to the closing axis; at
+   most 0.5 when the far jaw's surface is unseen (one camera); 0 for a closing axis 45
+   degrees across a box's edge or corner. PCA normals *on* an edge bisect its faces and
+   would look antipodal to such an axis; when the caller passes each point's surface
+   variation (``pointcloud.estimate_normals_and_curvature``) the weight ``w_i`` (1 below
+   ``max_curvature / 2``, linearly down to 0 at ``max_curvature``) discounts them, and
+   seeds are drawn only where ``w_i > 0``; without it every ``w_i = 1``.
+   *top_down* ``= y_G . (-z_W)`` prefers approaching from above; *offcentre* is the
+   contact points' mean |z_G| offset from the fingers' mid-plane relative to half the
+   finger width.
 
 The cloud and its normals must be in the world frame W (``z_W`` up). Gripper dimensions come
 from a :class:`~fvitgrasp.geometry.gripper.GripperSpec`; G is its frame (see that module).
@@ -107,7 +112,8 @@ class AntipodalGrasps:
     the object's extent along ``x_G`` between the jaws (m; ``gripper.opening_for_width(width)``
     is the joint width at which the pads touch it), ``n_contact`` points in front of the
     pads, and where each came
-    from: ``seed_index`` into the cloud, ``roll`` (rad) and ``depth`` (m).
+    from: ``seed_index`` into the cloud, ``roll`` (rad; the yaw of the closing axis for
+    ``top_face`` seeds, which get straight-down approaches) and ``depth`` (m).
 
     ``n_evaluated`` candidates were checked; ``rejected`` counts them by reason, so an empty
     result can say why."""
@@ -122,6 +128,7 @@ class AntipodalGrasps:
     seed_index: np.ndarray
     roll: np.ndarray
     depth: np.ndarray
+    top_face: np.ndarray
     n_evaluated: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
 
@@ -185,6 +192,9 @@ def antipodal_candidate_frames(
     gripper: GripperSpec,
     rolls: np.ndarray,
     depths: np.ndarray,
+    *,
+    top_face_cos: float | None = None,
+    yaw_offsets: np.ndarray | None = None,
 ) -> np.ndarray:
     """Candidate poses X_WG (S * R * D, 4, 4), ordered seed-major, then roll, then depth.
 
@@ -193,6 +203,12 @@ def antipodal_candidate_frames(
     direction is horizontal, the one nearest to ``-x_W`` or ``-y_W``), rotated about ``x_G``
     by each roll; the seed sits on the fully open left finger's inner face, ``depth`` back
     from the finger tips, at ``z_G = 0``.
+
+    Seeds on upward faces (``n_z >= top_face_cos``, when given) would get a sideways
+    approach that a bin does not allow; they get straight-down approaches instead
+    (``y_G = -z_W``) with the closing axis horizontal at R yaws ``yaw_offsets[s] + pi r / R``
+    (default offset 0) and the seed between the jaws (``x_G = z_G = 0``), ``depth`` above
+    the finger tips: that is how a flat object lying on its face is picked.
     """
     p_seed_W = _as_cloud(p_seed_W, "p_seed_W")
     n = _as_cloud(n_seed_W, "n_seed_W")
@@ -221,14 +237,24 @@ def antipodal_candidate_frames(
     xs = np.broadcast_to(x[:, None, :], y.shape)
     R = np.stack([xs, y, z], axis=-1)  # columns are the G axes in W: (S, R, 3, 3)
 
-    p_seed_G = np.zeros((len(depths), 3))
-    p_seed_G[:, 0] = -gripper.max_gap / 2
-    p_seed_G[:, 1] = gripper.finger_tip_y - depths
+    S, Rn, D = len(p_seed_W), len(rolls), len(depths)
+    p_seed_G = np.zeros((S, D, 3))
+    p_seed_G[:, :, 0] = -gripper.max_gap / 2
+    p_seed_G[:, :, 1] = gripper.finger_tip_y - depths[None, :]
+    if top_face_cos is not None:
+        top = n[:, 2] >= top_face_cos
+        if top.any():
+            offsets = np.zeros(S) if yaw_offsets is None else np.asarray(yaw_offsets, dtype=float).reshape(S)
+            yaw = offsets[top][:, None] + np.pi * np.arange(Rn)[None, :] / Rn  # (T, R)
+            x_top = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
+            y_top = np.broadcast_to(down, x_top.shape)
+            R = R.copy()
+            R[top] = np.stack([x_top, y_top, np.cross(x_top, y_top)], axis=-1)
+            p_seed_G[top, :, 0] = 0.0
     # p_WG = p_WS - R_WG p_GS, for every (seed, roll, depth).
-    offset = np.einsum("srij,dj->srdi", R, p_seed_G)
+    offset = np.einsum("srij,sdj->srdi", R, p_seed_G)
     p_WG = p_seed_W[:, None, None, :] - offset
 
-    S, Rn, D = len(p_seed_W), len(rolls), len(depths)
     X = np.zeros((S, Rn, D, 4, 4))
     X[..., :3, :3] = R[:, :, None]
     X[..., :3, 3] = p_WG
@@ -291,6 +317,7 @@ def evaluate_grasps(
     min_width: float | None = None,
     min_top_down: float = -1.0,
     contact_band: float = 0.005,
+    max_contact_angle_deg: float = 30.0,
     top_down_weight: float = 0.5,
     offcentre_weight: float = 0.1,
     max_chunk_elements: int = 2_000_000,
@@ -330,6 +357,9 @@ def evaluate_grasps(
         raise ValueError(f"approach_distance must be >= 0, found {approach_distance}")
     obstacles = _as_obstacles(obstacles_W)
     min_width = gripper.pad_gap(0.0) if min_width is None else float(min_width)
+    if not (0.0 < max_contact_angle_deg < 90.0):
+        raise ValueError(f"max_contact_angle_deg must be in (0, 90), found {max_contact_angle_deg!r}")
+    cone_cos = np.float32(np.cos(np.deg2rad(max_contact_angle_deg)))
     weight = _contact_weight(curvature, max_curvature, len(p_W)).astype(np.float32)
 
     C, N = len(X_WG), len(p_W)
@@ -406,8 +436,10 @@ def evaluate_grasps(
         right = in_contact & (x >= (cmax - contact_band)[:, None])
         # Outward normals at the left jaw must face it (-x_G), at the right jaw +x_G: one
         # visible face seen from both jaws' bands (a thin sliver) scores for one jaw only.
-        faces_left = np.minimum(nx, 0) ** 2 * weight[None, :]
-        faces_right = np.maximum(nx, 0) ** 2 * weight[None, :]
+        # Per point: how deep inside the contact cone around the closing axis its normal lies
+        # (1 along the axis, 0 at max_contact_angle or beyond).
+        faces_left = np.clip((-nx - cone_cos) / (1 - cone_cos), 0, 1) * weight[None, :]
+        faces_right = np.clip((nx - cone_cos) / (1 - cone_cos), 0, 1) * weight[None, :]
         a_left = np.where(left, faces_left, 0).sum(axis=1, dtype=float) / np.maximum(left.sum(axis=1), 1)
         a_right = np.where(right, faces_right, 0).sum(axis=1, dtype=float) / np.maximum(right.sum(axis=1), 1)
         touching = left | right
@@ -475,6 +507,7 @@ def sample_antipodal_grasps(
     obstacles_W: np.ndarray | None = None,
     curvature: np.ndarray | None = None,
     max_curvature: float = 0.03,
+    top_face_cos: float | None = 0.9,
     max_grasps: int = 10,
     **scoring,
 ) -> AntipodalGrasps:
@@ -487,10 +520,14 @@ def sample_antipodal_grasps(
     rolls about the closing axis, evenly spaced in ``[-max_roll, max_roll]`` (0 alone when
     ``n_rotations == 1``), times ``len(depths)`` finger depths (m past the seed). With
     ``curvature`` (N,), seeds come only from points whose surface variation is below
-    ``max_curvature`` (edges have no trustworthy normal to close along).
+    ``max_curvature`` (edges have no trustworthy normal to close along). Seeds on upward
+    faces (``n_z >= top_face_cos``; None: off) get straight-down approaches at
+    ``n_rotations`` yaws (randomly offset per seed) instead of rolls, see
+    :func:`antipodal_candidate_frames`; ``roll`` then holds the yaw and ``top_face`` is set.
     ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``,
     ``approach_distance``, ``min_contact_points``, ``min_width``, ``min_top_down``,
-    ``contact_band``, ``top_down_weight``, ``offcentre_weight``, ``max_chunk_elements``) go
+    ``contact_band``, ``max_contact_angle_deg``, ``top_down_weight``, ``offcentre_weight``,
+    ``max_chunk_elements``) go
     to :func:`evaluate_grasps`. Filters passed here act before the best ``max_grasps`` are
     chosen, so they never empty an otherwise non-empty result the way filtering the
     returned grasps afterwards can.
@@ -508,7 +545,8 @@ def sample_antipodal_grasps(
         raise ValueError(f"depths must be 1+ values in [0, finger length {gripper.finger_size[1]}], found {depths.tolist()}")
     unknown = set(scoring) - {
         "recentre", "approach_distance", "min_contact_points", "min_width", "min_top_down",
-        "contact_band", "top_down_weight", "offcentre_weight", "max_chunk_elements",
+        "contact_band", "max_contact_angle_deg", "top_down_weight", "offcentre_weight",
+        "max_chunk_elements",
     }
     if unknown:
         raise TypeError(f"unknown scoring option(s): {sorted(unknown)}")
@@ -525,14 +563,24 @@ def sample_antipodal_grasps(
     seeds = rng.choice(eligible, size=min(n_seeds, len(eligible)), replace=False) if len(eligible) else eligible
     rolls = np.linspace(-max_roll, max_roll, n_rotations) if n_rotations > 1 else np.zeros(1)
 
-    X = antipodal_candidate_frames(p_W[seeds], n_W[seeds], gripper, rolls, depths)
+    yaw_offsets = rng.uniform(0.0, np.pi / n_rotations, size=len(seeds))
+    X = antipodal_candidate_frames(
+        p_W[seeds], n_W[seeds], gripper, rolls, depths, top_face_cos=top_face_cos, yaw_offsets=yaw_offsets
+    )
     ev = evaluate_grasps(
         p_W, n_W, X, gripper, obstacles_W=obstacles_W, curvature=curvature, max_curvature=max_curvature, **scoring
     )
 
     seed_of = np.repeat(seeds, len(rolls) * len(depths))
-    roll_of = np.tile(np.repeat(rolls, len(depths)), len(seeds))
     depth_of = np.tile(depths, len(seeds) * len(rolls))
+    top_face = np.zeros(len(seeds), dtype=bool)
+    if top_face_cos is not None:
+        n_seed = n_W[seeds] / np.linalg.norm(n_W[seeds], axis=1, keepdims=True)
+        top_face = n_seed[:, 2] >= top_face_cos
+    yaws = yaw_offsets[:, None] + np.pi * np.arange(len(rolls))[None, :] / len(rolls)
+    per_seed_roll = np.where(top_face[:, None], yaws, rolls[None, :])  # (S, R)
+    roll_of = np.repeat(per_seed_roll.reshape(-1), len(depths))
+    top_of = np.repeat(top_face, len(rolls) * len(depths))
     valid = np.flatnonzero(ev.valid)
     best = valid[np.argsort(-ev.score[valid], kind="stable")][:max_grasps]
     return AntipodalGrasps(
@@ -546,6 +594,7 @@ def sample_antipodal_grasps(
         seed_index=seed_of[best],
         roll=roll_of[best],
         depth=depth_of[best],
+        top_face=top_of[best],
         n_evaluated=len(ev),
         rejected=ev.rejection_counts(),
     )
