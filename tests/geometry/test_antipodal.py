@@ -263,6 +263,49 @@ def test_candidate_frames_put_the_seed_on_the_open_left_finger():
         np.testing.assert_allclose(p_G, [-WSG_50.max_gap / 2, WSG_50.finger_tip_y - d, 0.0], atol=1e-12)
 
 
+def test_top_face_seeds_get_straight_down_candidates():
+    p = np.array([[0.1, 0.2, 0.03]])
+    n = np.array([[0.0, 0.1, 1.0]])  # an upward face, slightly tilted
+    X = antipodal_candidate_frames(p, n, WSG_50, np.zeros(4), np.array([0.01]), top_face_cos=0.9, yaw_offsets=[0.3])
+    np.testing.assert_allclose(X[:, :3, 1], np.tile([0.0, 0.0, -1.0], (4, 1)), atol=1e-12)  # approach down
+    yaws = np.arctan2(X[:, 1, 0], X[:, 0, 0])
+    np.testing.assert_allclose(np.mod(yaws - 0.3, np.pi), np.pi * np.arange(4) / 4, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(X[:, :3, :3]), 1.0)
+    for Xc in X:  # the seed sits between the jaws, 1 cm above the finger tips
+        np.testing.assert_allclose(transform_points(invert_pose(Xc), p)[0], [0, WSG_50.finger_tip_y - 0.01, 0], atol=1e-12)
+
+
+def test_flat_box_seen_from_above_is_picked_across_its_sides():
+    """A 9 x 7 x 2.8 cm box lying flat, seen from straight above (top face only, plus the
+    sides' upper rims): seeds are nearly all on the top face."""
+    size = np.array([0.09, 0.07, 0.028])
+    g = np.arange(-0.5, 0.5, 1 / 30)
+    U, V = np.meshgrid(g, g, indexing="ij")
+    top = np.column_stack([U.ravel() * size[0], V.ravel() * size[1], np.full(U.size, size[2])])
+    rim_z = np.linspace(size[2] - 0.01, size[2], 4)
+    rims = []
+    for sx in (-1, 1):
+        yy, zz = np.meshgrid(g * size[1], rim_z, indexing="ij")
+        rims.append(np.column_stack([np.full(yy.size, sx * size[0] / 2), yy.ravel(), zz.ravel()]))
+    for sy in (-1, 1):
+        xx, zz = np.meshgrid(g * size[0], rim_z, indexing="ij")
+        rims.append(np.column_stack([xx.ravel(), np.full(xx.size, sy * size[1] / 2), zz.ravel()]))
+    p = np.vstack([top, *rims])
+    centre = np.array([0.0, 0.0, size[2] / 2])
+    n, curv = estimate_normals_and_curvature(p, k=12, viewpoint_W=p + 10 * (p - centre))
+    kw = dict(n_seeds=40, obstacles_W=FLOOR, curvature=curv, min_top_down=0.9, seed_mask=p[:, 2] > size[2] - 1e-9)
+    found = sample_antipodal_grasps(p, n, WSG_50, np.random.default_rng(0), **kw)
+    assert len(found) > 0 and found.top_face.all()
+    best = found.X_WG[0]
+    assert found.top_down[0] > 0.99
+    across = int(np.argmax(np.abs(best[:3, 0])))
+    assert across in (0, 1) and abs(best[across, 0]) > 0.97  # closes across two opposite sides
+    np.testing.assert_allclose(found.width[0], size[across], atol=0.006)
+    # Without the straight-down candidates, top-face seeds only give sideways approaches.
+    none = sample_antipodal_grasps(p, n, WSG_50, np.random.default_rng(0), top_face_cos=None, **kw)
+    assert len(none) == 0 and none.rejected["approach_direction"] == none.n_evaluated
+
+
 def test_sampling_is_reproducible_and_honours_the_seed_mask(box):
     p_W, n_W, curv, _, _ = box
     mask = p_W[:, 2] > 0.04  # upper half only
