@@ -13,7 +13,8 @@ Gripper dimensions come from one :class:`~fvitgrasp.geometry.gripper.GripperSpec
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,13 +30,16 @@ class GraspSearchSettings:
 
     n_seeds: int = 80
     n_rotations: int = 5
-    depths: tuple = (0.01, 0.02, 0.03)
+    depths: tuple = (0.0, 0.012, 0.025, 0.04)
+    seed_max_normal_z: float = 0.9     # seed only where |n_z| < this (see search_grasps)
     max_roll_deg: float = 60.0
     max_grasps: int = 30
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # object extent between the pads (m), see search_grasps
     top_down_weight: float = 0.5
+    com_weight: float = 0.5            # ranking penalty per 5 cm of lever arm to the cloud centroid
+    level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
 
 
 @dataclass
@@ -46,6 +50,7 @@ class GraspSearchResult:
     feasible: np.ndarray                 # (K,) bool, same order as ``grasps``
     clearance: np.ndarray                # (K,) metres at the grasp pose
     reason: str = ""                     # why nothing is feasible (empty when something is)
+    rank_score: np.ndarray | None = None  # (K,) the score the candidates are ordered by
 
     @property
     def X_WG(self) -> np.ndarray:
@@ -135,12 +140,29 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
 
     ``seed_mask`` (N,) restricts where grasps are seeded (the hybrid method's predicted
     region); the whole cloud is still used for collisions and scoring.
+
+    Choices made here, on top of the sampler:
+
+    * Seeds are drawn only where the normal is not near vertical (``|n_z| <
+      seed_max_normal_z``): a seed's normal becomes the closing axis, so an upward normal
+      (the top face of an object on the floor) can only give a sideways approach with one
+      finger under the object, which is never feasible in a bin.
+    * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
+      the lever arm (per 5 cm) from the closing axis to the cloud's centroid (gravity about
+      the closing axis is what makes a held object swing out of the pads while it is carried)
+      and minus ``level_weight * |x_G . z_W|`` (resting objects offer vertical faces; a
+      tilted closing axis on them slips).
     """
     s = settings or GraspSearchSettings()
+    mask = np.abs(np.asarray(n_W)[:, 2]) < s.seed_max_normal_z
+    if seed_mask is not None:
+        mask &= np.asarray(seed_mask, dtype=bool)
+    if mask.sum() < 10:  # nothing but flat faces seen: fall back to the given mask / all points
+        mask = seed_mask
     obstacles = np.concatenate([bin_obstacle_boxes(b) for b in scenario.bins])
     grasps = sample_antipodal_grasps(
         p_W, n_W, gripper, rng, n_seeds=s.n_seeds, n_rotations=s.n_rotations, depths=s.depths,
-        max_roll=np.deg2rad(s.max_roll_deg), seed_mask=seed_mask, obstacles_W=obstacles,
+        max_roll=np.deg2rad(s.max_roll_deg), seed_mask=mask, obstacles_W=obstacles,
         max_grasps=s.max_grasps, approach_distance=scenario.gripper.pregrasp_distance,
         top_down_weight=s.top_down_weight)
     K = len(grasps)
@@ -162,9 +184,31 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         c_pre = checker.clearance(X_pre)
         clearance[idx] = np.minimum(c_grasp, c_pre)
         feasible[idx] = clearance[idx] >= s.clearance
+    rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.05 \
+        - s.level_weight * np.abs(grasps.X_WG[:, 2, 0])
+    order = np.argsort(-np.where(feasible, rank_score, -np.inf), kind="stable")
+    grasps = _reorder(grasps, order)
+    feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]
     reason = ""
     if not feasible.any():
         reason = (f"all {K} antipodal grasps collide with the bins, approach from below or "
                   f"hold only one visible face "
                   f"({grasps.summary()})")
-    return GraspSearchResult(grasps, feasible, clearance, reason)
+    return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
+
+
+def lever_arm(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
+    """(K,) distance from the cloud centroid (a stand-in for the centre of mass) to each
+    candidate's closing axis through the middle of its contact pads."""
+    y_pad = gripper.finger_tip_y - gripper.contact_length / 2
+    c = X_WG[:, :3, 3] + y_pad * X_WG[:, :3, 1]
+    d = p_W.mean(axis=0) - c
+    x = X_WG[:, :3, 0]
+    perp = d - np.einsum("ki,ki->k", d, x)[:, None] * x
+    return np.linalg.norm(perp, axis=1)
+
+
+def _reorder(g: AntipodalGrasps, order: np.ndarray) -> AntipodalGrasps:
+    fields = ("X_WG", "score", "antipodality", "top_down", "offcentre", "width", "n_contact",
+              "seed_index", "roll", "depth")
+    return dataclasses.replace(g, **{f: getattr(g, f)[order] for f in fields})

@@ -118,12 +118,13 @@ class DropSpec:
 
 @dataclass
 class GripperSettings:
-    """WSG 50 command settings: open width (m, at most 0.11, the WSG 50 joint limits), force limit (N) of the position
-    controller, and how far (m) the pre-grasp pose backs off along the approach axis."""
+    """WSG 50 command settings: open width (m, at most 0.11, the WSG 50 joint limits), force
+    limit (N, the WSG 50's rated maximum grip force is 80) of the position controller, and
+    how far (m) the pre-grasp pose backs off along the approach axis."""
 
     name: str = "wsg_50"
     open_width: float = 0.11
-    force_limit: float = 40.0
+    force_limit: float = 80.0
     pregrasp_distance: float = 0.10
 
 
