@@ -328,6 +328,8 @@ def test_bad_input_is_a_clear_error(box):
         sample_antipodal_grasps(p_W, n_W, WSG_50, np.random.default_rng(0), top_down=1.0)
     with pytest.raises(ValueError, match="obstacles_W"):
         evaluate_grasps(p_W, n_W, np.eye(4), WSG_50, obstacles_W=np.zeros((2, 3, 3)))
+    nothing = sample_antipodal_grasps(p_W, n_W, WSG_50, np.random.default_rng(0), seed_mask=np.zeros(len(p_W), bool))
+    assert len(nothing) == 0 and nothing.X_WG.shape == (0, 4, 4) and "0 grasps from 0 candidates" in nothing.summary()
     scaled = np.diag([2.0, 1.0, 1.0, 1.0])
     with pytest.raises(ValueError, match=r"X_WG\[1\] does not hold a rotation"):
         evaluate_grasps(p_W, n_W, np.stack([np.eye(4), scaled]), WSG_50)

@@ -527,10 +527,9 @@ def sample_antipodal_grasps(
     ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``,
     ``approach_distance``, ``min_contact_points``, ``min_width``, ``min_top_down``,
     ``contact_band``, ``max_contact_angle_deg``, ``top_down_weight``, ``offcentre_weight``,
-    ``max_chunk_elements``) go
-    to :func:`evaluate_grasps`. Filters passed here act before the best ``max_grasps`` are
-    chosen, so they never empty an otherwise non-empty result the way filtering the
-    returned grasps afterwards can.
+    ``max_chunk_elements``) go to :func:`evaluate_grasps`. Filters passed here act before
+    the best ``max_grasps`` are chosen, so they never empty an otherwise non-empty result
+    the way filtering the returned grasps afterwards can.
     """
     p_W = _as_cloud(p_W, "p_W")
     n_W = _as_cloud(n_W, "n_W")
