@@ -193,7 +193,8 @@ class HiLo(nn.Module):
         hg, wg = H // s, W // s
         # channels of h_qkv are ordered (q|k|v, head, head_dim), as officially.
         qkv = self.h_qkv(x).reshape(B, hg, s, wg, s, 3, nh, hd)
-        qkv = qkv.permute(5, 0, 1, 3, 6, 2, 4, 7).reshape(3, B, hg * wg, nh, s * s, hd)
+        # 4-D (B * groups, heads, s*s, hd) so SDPA takes its fused kernel, not the math path
+        qkv = qkv.permute(5, 0, 1, 3, 6, 2, 4, 7).reshape(3, B * hg * wg, nh, s * s, hd)
         out = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], scale=self.scale)
         # (B, groups, heads, s*s, hd) -> (B, H, W, heads*hd)
         out = out.reshape(B, hg, wg, nh, s, s, hd).permute(0, 1, 4, 2, 5, 3, 6)
@@ -389,14 +390,16 @@ class DeformableTokenMerging(nn.Module):
         self.act_layer = nn.GELU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, H, W, C)`` -> ``(B, H/2, W/2, 2C)``."""
+        """``(B, H, W, C)`` -> ``(B, H/2, W/2, 2C)``, in the dtype of the input."""
+        in_dtype = x.dtype
         x = x.permute(0, 3, 1, 2)
         with torch.autocast(device_type=x.device.type, enabled=False):
-            # offsets and sampling stay float32 (see module docstring); the weights are
-            # float32 unless the whole model was cast, in which case follow the weights.
+            # offsets and sampling run in the dtype of this module's weights -- float32,
+            # also inside bf16 autocast or a bf16 model made by models.fast (see the
+            # module docstring) -- and the result goes back to the input's dtype.
             x = self.dconv(x.to(self.dconv.weight.dtype))
-        x = self._norm(x)
-        return self.act_layer(x)
+            x = self.act_layer(self._norm(x))
+        return x.to(in_dtype)
 
     def _norm(self, x: torch.Tensor) -> torch.Tensor:
         # BatchNorm over channels of a channels-last map: apply it on the last dim.

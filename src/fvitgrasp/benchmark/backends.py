@@ -1,0 +1,161 @@
+"""Ways of running a grasp model ("backends") for the speed benchmark.
+
+Each backend turns ``(model, dtype, device, example batch)`` into a plain callable
+``x -> outputs`` (a float tensor on the model's device), or raises
+:class:`BackendUnavailable` with the reason when that combination cannot run here.
+
+=================  ======================================================================
+``eager``          the faithful model as built; reduced precision through
+                   ``torch.autocast`` (the usual way to run a PyTorch model in bf16/fp16).
+``fast``           :func:`fvitgrasp.models.fast.optimize_for_inference`: deformable conv
+                   as gather + matmul, BatchNorm folded, weights cast once, channels-last.
+``compile``        ``torch.compile`` (Inductor) of ``fast``, with weight freezing
+                   (constant-folded, oneDNN-prepacked weights on CPU).
+``cudagraphs``     CUDA only: ``torch.compile(mode="reduce-overhead")`` of ``fast`` --
+                   Inductor kernels replayed as one CUDA graph per shape.
+``onnxruntime``    ``fast`` (float32) exported to ONNX (opset 17; ``GridSample`` for the
+                   deformable sampling) and run by ONNX Runtime (CPU, or the CUDA
+                   execution provider when present). float32 only.
+=================  ======================================================================
+"""
+
+from __future__ import annotations
+
+import io
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import nn
+
+from fvitgrasp.models.fast import optimize_for_inference
+
+__all__ = ["BACKENDS", "DTYPES", "BackendUnavailable", "Prepared", "prepare_backend"]
+
+BACKENDS = ("eager", "fast", "compile", "cudagraphs", "onnxruntime")
+DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+class BackendUnavailable(RuntimeError):
+    """This backend / dtype / device combination cannot run here (message says why)."""
+
+
+@dataclass
+class Prepared:
+    """A ready-to-time callable and how long preparing it took (export, compile on first call)."""
+
+    fn: Callable[[torch.Tensor], torch.Tensor]
+    setup_s: float
+    note: str = ""
+
+
+def _check_supported(backend: str, dtype_name: str, device: torch.device) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
+    if dtype_name not in DTYPES:
+        raise ValueError(f"unknown dtype {dtype_name!r}; expected one of {', '.join(DTYPES)}")
+    if backend == "cudagraphs" and device.type != "cuda":
+        raise BackendUnavailable("CUDA graphs need a CUDA device")
+    if dtype_name == "fp16" and device.type != "cuda":
+        raise BackendUnavailable("fp16 is benchmarked on CUDA only (no fast fp16 CPU kernels in PyTorch)")
+    if backend == "onnxruntime" and dtype_name != "fp32":
+        raise BackendUnavailable("the ONNX Runtime path is float32 only")
+
+
+def prepare_backend(
+    model: nn.Module,
+    backend: str,
+    dtype_name: str,
+    device: torch.device,
+    example: torch.Tensor,
+    threads: int | None = None,
+) -> Prepared:
+    """Build the callable for ``backend`` x ``dtype_name`` and run it once on ``example``.
+
+    ``model`` is the faithful eval-mode model on ``device``; it is not modified. The first
+    call (where compilation happens) is part of ``setup_s``.
+    """
+    _check_supported(backend, dtype_name, device)
+    dtype = DTYPES[dtype_name]
+    t0 = time.perf_counter()
+    note = ""
+    if backend == "eager":
+        if dtype == torch.float32:
+            fn = model
+        else:
+            def fn(x, _m=model, _dt=dtype, _dev=device.type):
+                with torch.autocast(device_type=_dev, dtype=_dt):
+                    return _m(x)
+    elif backend == "fast":
+        fn = optimize_for_inference(model, dtype=dtype)
+    elif backend in ("compile", "cudagraphs"):
+        fn = _compiled(model, dtype, device, example, cudagraphs=backend == "cudagraphs")
+    else:
+        fn, note = _onnxruntime(model, device, example, threads)
+    with torch.no_grad():
+        out = fn(example)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    if not isinstance(out, torch.Tensor):
+        raise BackendUnavailable(f"backend {backend} returned {type(out).__name__}, not a tensor")
+    return Prepared(fn=fn, setup_s=time.perf_counter() - t0, note=note)
+
+
+def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, example: torch.Tensor, cudagraphs: bool):
+    import torch._inductor.config as inductor_config
+
+    import torch._dynamo
+
+    # every prepared copy is a new module instance: a new cache entry for the same code
+    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+    fast = optimize_for_inference(model, dtype=dtype)
+    mode = "reduce-overhead" if cudagraphs else None
+    compiled = torch.compile(fast, mode=mode, dynamic=False, fullgraph=False)
+    # Inductor compiles lazily, on the first call: run it here under freezing so weights
+    # become constants (folded, prepacked for oneDNN on CPU).
+    with inductor_config.patch(freezing=True), torch.no_grad():
+        try:
+            compiled(example)
+            if cudagraphs:  # reduce-overhead records the graph on a later call
+                compiled(example)
+                compiled(example)
+        except Exception as exc:  # compiler toolchain missing, unsupported op, ...
+            raise BackendUnavailable(f"torch.compile failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from exc
+    return compiled
+
+
+def _onnxruntime(model: nn.Module, device: torch.device, example: torch.Tensor, threads: int | None):
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise BackendUnavailable("onnxruntime is not installed") from exc
+    providers = ["CPUExecutionProvider"]
+    if device.type == "cuda":
+        if "CUDAExecutionProvider" not in ort.get_available_providers():
+            raise BackendUnavailable("onnxruntime has no CUDAExecutionProvider here (install onnxruntime-gpu)")
+        providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    fast = optimize_for_inference(model, dtype=torch.float32).to("cpu")  # a copy; model untouched
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            torch.onnx.export(
+                fast, (example.detach().to("cpu", torch.float32),), buf, opset_version=17,
+                dynamo=False, input_names=["image"], output_names=["grasp"],
+            )
+        except Exception as exc:
+            raise BackendUnavailable(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from exc
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if threads:
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+    session = ort.InferenceSession(buf.getvalue(), options, providers=providers)
+
+    def fn(x: torch.Tensor, _s=session, _dev=device) -> torch.Tensor:
+        y = _s.run(None, {"image": x.detach().to("cpu", torch.float32).numpy()})[0]
+        return torch.from_numpy(y).to(_dev)
+
+    return fn, f"onnx {len(buf.getvalue()) / 1e6:.0f} MB, {providers[0]}"

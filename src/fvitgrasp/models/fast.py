@@ -1,0 +1,116 @@
+"""Inference-only fast variants of a trained grasp model, numerically tied to the original.
+
+:func:`optimize_for_inference` returns a *copy* in eval mode with transformations that
+do not change what the network computes (fp32: within ~1e-5 of the faithful model, kept
+within 1e-4 by tests):
+
+- **Deformable conv as gather + matmul** (LITv2): the 2x2 / stride-2 deformable conv of
+  token merging is computed by bilinear ``grid_sample`` + one matmul
+  (:func:`fvitgrasp.models.litv2.deform_conv2x2s2_gather`) instead of torchvision's
+  generic im2col kernel -- exact, several times cheaper on CPU, and traceable by
+  ``torch.compile`` and the ONNX exporter (torchvision's op is neither).
+- **BatchNorm folded** into the preceding (deformable) conv: ``W' = W * g / sqrt(v + eps)``,
+  ``b' = (b - m) * g / sqrt(v + eps) + beta``; for ResNet-50 every conv-BN pair.
+- **Reduced precision** (``dtype=torch.bfloat16`` / ``float16``): weights cast once
+  (no per-call autocast casts); LITv2's token-merging modules stay float32 (sample
+  positions need the precision; torchvision has no bf16 CPU kernel) and convert their
+  input and output.
+- **channels-last** memory format for ResNet-50 (oneDNN's preferred conv layout; LITv2
+  already runs channels-last internally).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from fvitgrasp.models.litv2 import DeformableTokenMerging, DeformConv2dPack
+
+__all__ = ["optimize_for_inference", "fold_dtm_batchnorm", "fold_conv_batchnorm"]
+
+
+@torch.no_grad()
+def fold_dtm_batchnorm(dtm: DeformableTokenMerging) -> None:
+    """Fold ``dtm.norm_layer`` (eval statistics) into ``dtm.dconv``; replaces it by Identity."""
+    bn = dtm.norm_layer
+    if isinstance(bn, nn.Identity):
+        return
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    dconv = dtm.dconv
+    dconv.weight.mul_(scale.view(-1, 1, 1, 1))
+    dconv.bias.copy_((dconv.bias - bn.running_mean) * scale + bn.bias)
+    dtm.norm_layer = nn.Identity()
+
+
+@torch.no_grad()
+def fold_conv_batchnorm(module: nn.Module) -> int:
+    """Fold every ``Conv2d`` immediately followed by a ``BatchNorm2d`` sibling (torchvision
+    ResNet naming: ``convN``/``bnN``, ``downsample.0``/``downsample.1``). Returns the count."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    count = 0
+    for parent in list(module.modules()):
+        children = dict(parent.named_children())
+        pairs = [(f"conv{i}", f"bn{i}") for i in range(1, 4)]
+        if isinstance(parent, nn.Sequential):
+            names = list(children)
+            pairs += list(zip(names[:-1], names[1:]))
+        for conv_name, bn_name in pairs:
+            conv, bn = children.get(conv_name), children.get(bn_name)
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                setattr(parent, conv_name, fuse_conv_bn_eval(conv, bn))
+                setattr(parent, bn_name, nn.Identity())
+                count += 1
+    return count
+
+
+def optimize_for_inference(
+    model: nn.Module,
+    dtype: torch.dtype = torch.float32,
+    deform_impl: str = "gather",
+    fold_bn: bool = True,
+    channels_last: bool = True,
+) -> nn.Module:
+    """A fast eval-mode copy of ``model`` (a GraspModel or a bare LITv2); ``model`` is untouched.
+
+    The copy is for inference only (folded BatchNorm cannot be trained). With
+    ``dtype`` other than float32, feed it inputs of that dtype (or float32 inputs: the
+    patch embedding casts them).
+    """
+    if deform_impl not in ("gather", "torchvision"):
+        raise ValueError(f"deform_impl must be 'gather' or 'torchvision', got {deform_impl!r}")
+    fast = copy.deepcopy(model).eval()
+    dtms = [m for m in fast.modules() if isinstance(m, DeformableTokenMerging)]
+    for m in fast.modules():
+        if isinstance(m, DeformConv2dPack):
+            m.impl = deform_impl
+    if fold_bn:
+        for dtm in dtms:
+            fold_dtm_batchnorm(dtm)
+        if not dtms:
+            fold_conv_batchnorm(fast)
+    if dtype != torch.float32:
+        fast.to(dtype)
+        for dtm in dtms:
+            dtm.float()
+    if channels_last and not dtms:
+        fast.to(memory_format=torch.channels_last)
+    fast.requires_grad_(False)
+    return _InputCast(fast, dtype) if dtype != torch.float32 else fast
+
+
+class _InputCast(nn.Module):
+    """Casts float inputs to the model dtype, so callers can keep passing float32 batches."""
+
+    def __init__(self, inner: nn.Module, dtype: torch.dtype):
+        super().__init__()
+        self.inner = inner
+        self.dtype = dtype
+        self.config = getattr(inner, "config", None)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if isinstance(x, torch.Tensor) and x.is_floating_point():
+            x = x.to(self.dtype)
+        return self.inner(x)
