@@ -98,3 +98,23 @@ def test_train_bad_arguments_are_user_errors(cornell_sample_dir, tmp_path, capsy
     assert "multiple of 32" in capsys.readouterr().err
     rc = main(["train", "--dataset", str(tmp_path / "none"), "--out", str(tmp_path), "--max-steps", "1"])
     assert rc == 1
+
+
+def test_train_all_folds_then_kfold_evaluate(cornell_sample_dir, tmp_path, capsys):
+    out = tmp_path / "kfold"
+    rc = main([
+        "train", "--dataset", str(cornell_sample_dir), "--model", "fvit_grasp_tiny",
+        "--img-size", "64", "--crop-size", "240", "--max-steps", "1", "--batch-size", "8",
+        "--num-workers", "0", "--fold", "all", "--folds", "2", "--out", str(out), "--no-progress",
+    ])
+    assert rc == 0
+    assert sorted(p.name for p in out.iterdir()) == ["fold0", "fold1"]
+    report_path = tmp_path / "kfold.json"
+    rc = main(["evaluate", str(out), "--dataset", str(cornell_sample_dir), "--split", "kfold",
+               "--out", str(report_path), "--no-progress"])
+    assert rc == 0
+    assert "over 2 folds" in capsys.readouterr().out
+    report = json.loads(report_path.read_text())
+    assert [f["fold"] for f in report["folds"]] == [0, 1]
+    assert report["n_images"] == 10
+    assert report["accuracy"] == pytest.approx(np.mean([f["accuracy"] for f in report["folds"]]))

@@ -31,7 +31,8 @@ class ExportCheckpoints(Callback):
     ``best.safetensors`` whenever ``monitor`` improves (or at the end if it never ran).
 
     ``metadata`` (JSON-serialisable) is stored with every export, plus ``epoch``,
-    ``global_step`` and the monitored value.
+    ``global_step``, ``val_accuracy`` (the monitored value of the latest validation, or
+    ``None``) and ``val_step`` (the step it was measured at).
     """
 
     def __init__(self, out_dir: str | Path, metadata: dict[str, Any], monitor: str = "val/accuracy"):
@@ -40,6 +41,7 @@ class ExportCheckpoints(Callback):
         self.monitor = monitor
         self.best_score: float | None = None
         self.best_step: int | None = None
+        self.last_val: tuple[float | None, int | None] = (None, None)
 
     @property
     def best_path(self) -> Path:
@@ -49,19 +51,20 @@ class ExportCheckpoints(Callback):
     def last_path(self) -> Path:
         return self.out_dir / "last.safetensors"
 
-    def _metadata(self, trainer: L.Trainer, score: float | None) -> dict[str, Any]:
+    def _metadata(self, trainer: L.Trainer) -> dict[str, Any]:
         meta = dict(self.metadata)
         meta.update(
             format=CHECKPOINT_FORMAT,
             epoch=int(trainer.current_epoch),
             global_step=int(trainer.global_step),
-            val_accuracy=score,
+            val_accuracy=self.last_val[0],
+            val_step=self.last_val[1],
         )
         return meta
 
-    def _export(self, trainer: L.Trainer, pl_module: L.LightningModule, path: Path, score) -> None:
+    def _export(self, trainer: L.Trainer, pl_module: L.LightningModule, path: Path) -> None:
         if trainer.is_global_zero:
-            save_checkpoint(path, pl_module.model, self._metadata(trainer, score))
+            save_checkpoint(path, pl_module.model, self._metadata(trainer))
 
     def _score(self, trainer: L.Trainer) -> float | None:
         value = trainer.callback_metrics.get(self.monitor)
@@ -71,23 +74,26 @@ class ExportCheckpoints(Callback):
         if trainer.sanity_checking:
             return
         score = self._score(trainer)
-        self._export(trainer, pl_module, self.last_path, score)
+        self.last_val = (score, int(trainer.global_step))
+        self._export(trainer, pl_module, self.last_path)
         if score is not None and (self.best_score is None or score > self.best_score):
             self.best_score = score
             self.best_step = int(trainer.global_step)
-            self._export(trainer, pl_module, self.best_path, score)
+            self._export(trainer, pl_module, self.best_path)
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._export(trainer, pl_module, self.last_path, self._score(trainer))
+        self._export(trainer, pl_module, self.last_path)
         if self.best_score is None:  # no validation ran: the last model is the best we know
-            self._export(trainer, pl_module, self.best_path, None)
+            self._export(trainer, pl_module, self.best_path)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"best_score": self.best_score, "best_step": self.best_step}
+        return {"best_score": self.best_score, "best_step": self.best_step,
+                "last_val": list(self.last_val)}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.best_score = state_dict.get("best_score")
         self.best_step = state_dict.get("best_step")
+        self.last_val = tuple(state_dict.get("last_val", (None, None)))
 
 
 class ExceptionCheckpoint(Callback):
