@@ -110,3 +110,15 @@ def test_training_samples_vary_per_draw_and_stay_in_frame(cornell_sample_dir):
     torch.manual_seed(0)
     again = torch.stack([tset[0][1] for _ in range(6)])
     torch.testing.assert_close(again, targets)  # reproducible from the torch seed
+
+
+def test_grasp_outside_every_jitter_falls_back_to_the_centre_crop(cornell_sample_dir):
+    from fvitgrasp.training.config import AugmentConfig
+
+    ds = CornellDataset(cornell_sample_dir)
+    # a 40-px crop around the image centre leaves pcd0100's grasps (near y = 300) outside
+    tset = GraspTrainingSet(ds, np.arange(1), InputGeometry(64, 40), "rect",
+                            AugmentConfig(max_rotation_deg=0, max_translation_px=1))
+    image, rect = tset.sample(0, np.random.default_rng(0))
+    assert image.shape == (64, 64, 3) and len(rect) == 1
+    assert rect.cy[0] > 64  # the target is kept, outside the input

@@ -98,7 +98,8 @@ class GraspTrainingSet(Dataset):
     ``positive="first"`` always takes the first positive (for overfitting checks), and
     ``augment.enabled=False`` disables the random affine. The random map is the centre
     crop jittered (:func:`fvitgrasp.data.augment.random_affine`); a map that pushes the
-    chosen grasp's centre out of the input is redrawn.
+    chosen grasp's centre out of the input is redrawn (up to ``max_redraws`` times, then
+    the plain centre crop is used).
     """
 
     max_redraws = 20
@@ -135,28 +136,25 @@ class GraspTrainingSet(Dataset):
         height, width = rgb.shape[:2]
         positives = scene.positives
         k = int(rng.integers(len(positives))) if self.positive == "random" else 0
-        if not self.augment.enabled:
-            A = self.geometry.affine((width, height))
-            image, rect = apply_affine(rgb, positives[[k]], A, self.geometry.out_size, keep="all")
-            return image, rect
-        side = crop_side((width, height), self.geometry.crop_size)
-        for _ in range(self.max_redraws):
-            A = random_affine(
-                rng,
-                image_size=(width, height),
-                out_size=self.geometry.out_size,
-                max_rotation_deg=self.augment.max_rotation_deg,
-                max_translation_px=self.augment.max_translation_px,
-                zoom_range=tuple(self.augment.zoom_range),
-                crop_size=(side, side),
-            )
-            image, rect = apply_affine(rgb, positives[[k]], A, self.geometry.out_size)
-            if len(rect):  # the grasp centre stayed inside the input
-                return image, rect
-        raise ValueError(
-            f"scene {scene.scene_id}: positive {k} left the model input in {self.max_redraws} "
-            "random augmentations; reduce max_translation_px / zoom or enlarge crop_size"
-        )
+        if self.augment.enabled:
+            side = crop_side((width, height), self.geometry.crop_size)
+            for _ in range(self.max_redraws):
+                A = random_affine(
+                    rng,
+                    image_size=(width, height),
+                    out_size=self.geometry.out_size,
+                    max_rotation_deg=self.augment.max_rotation_deg,
+                    max_translation_px=self.augment.max_translation_px,
+                    zoom_range=tuple(self.augment.zoom_range),
+                    crop_size=(side, side),
+                )
+                image, rect = apply_affine(rgb, positives[[k]], A, self.geometry.out_size)
+                if len(rect):  # the grasp centre stayed inside the input
+                    return image, rect
+        # no augmentation, or a grasp near the crop's edge that every jitter pushed out:
+        # the plain centre crop, keeping the target even if its centre lies outside
+        A = self.geometry.affine((width, height))
+        return apply_affine(rgb, positives[[k]], A, self.geometry.out_size, keep="all")
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
         seed = int(torch.randint(0, 2**62, (1,)).item())
