@@ -38,7 +38,7 @@ class GraspSearchSettings:
     clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # object extent between the pads (m), see search_grasps
     top_down_weight: float = 0.5
-    com_weight: float = 0.5            # ranking penalty per 5 cm of lever arm to the cloud centroid
+    com_weight: float = 0.5            # ranking penalty per cm of lever arm to the cloud centroid
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
 
 
@@ -148,8 +148,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
       (the top face of an object on the floor) can only give a sideways approach with one
       finger under the object, which is never feasible in a bin.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
-      the lever arm (per 5 cm) from the closing axis to the cloud's centroid (gravity about
-      the closing axis is what makes a held object swing out of the pads while it is carried)
+      the horizontal lever arm (per cm) from the closing axis to the cloud's centroid:
+      gravity's torque about the closing axis turns a held object in the pads (the pads'
+      point contacts resist little torsion) until it swings out while it is carried
       and minus ``level_weight * |x_G . z_W|`` (resting objects offer vertical faces; a
       tilted closing axis on them slips).
     """
@@ -184,7 +185,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         c_pre = checker.clearance(X_pre)
         clearance[idx] = np.minimum(c_grasp, c_pre)
         feasible[idx] = clearance[idx] >= s.clearance
-    rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.05 \
+    rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0])
     order = np.argsort(-np.where(feasible, rank_score, -np.inf), kind="stable")
     grasps = _reorder(grasps, order)
@@ -198,14 +199,21 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
 
 
 def lever_arm(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
-    """(K,) distance from the cloud centroid (a stand-in for the centre of mass) to each
-    candidate's closing axis through the middle of its contact pads."""
+    """(K,) lever arm of gravity about each candidate's closing axis: the horizontal distance,
+    across the axis, from the axis (through the middle of the contact pads) to the cloud
+    centroid, a stand-in for the centre of mass. Only the horizontal part matters for a
+    vertical force, which also makes the measure blind to the centroid's height, biased
+    upwards by a camera that sees mostly top faces."""
     y_pad = gripper.finger_tip_y - gripper.contact_length / 2
     c = X_WG[:, :3, 3] + y_pad * X_WG[:, :3, 1]
     d = p_W.mean(axis=0) - c
     x = X_WG[:, :3, 0]
-    perp = d - np.einsum("ki,ki->k", d, x)[:, None] * x
-    return np.linalg.norm(perp, axis=1)
+    across = np.cross(x, np.array([0.0, 0.0, 1.0]))
+    norm = np.linalg.norm(across, axis=1)
+    out = np.linalg.norm(d[:, :2], axis=1)  # vertical closing axis: any horizontal offset
+    ok = norm > 1e-6
+    out[ok] = np.abs(np.einsum("ki,ki->k", d[ok], across[ok])) / norm[ok]
+    return out
 
 
 def _reorder(g: AntipodalGrasps, order: np.ndarray) -> AntipodalGrasps:
