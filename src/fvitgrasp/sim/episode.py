@@ -10,11 +10,14 @@ first. One episode:
 3. antipodal grasps are sampled and checked against the bins (grasp search);
 4. keyframe IK + trajectory for the best candidate that plans (motion planning; the next
    candidate is tried when one fails);
-5. the iiwa and WSG follow the plan in simulation; success is the object *resting inside the
-   target bin* at the end.
+5. the iiwa and WSG follow the plan in simulation; when the object is back in the source bin
+   afterwards (it slipped out of the gripper), the arm returns home and steps 2-5 repeat, up
+   to ``max_pick_attempts`` picks; success is the object *resting inside the target bin* at
+   the end.
 
-Wall times of steps 2-4 are measured as the paper does; ``t_start_to_plan_s`` runs from the
-start of the station simulation to the completed plan. Failures end the episode with a reason
+Wall times of steps 2-4 are measured as the paper does and summed over the pick attempts;
+``t_start_to_plan_s`` runs from the start of the station simulation to the first completed
+plan. Failures end the episode with a reason
 in the record; they do not raise.
 """
 
@@ -58,6 +61,7 @@ class EpisodeResult:
     n_grasp_candidates: int = 0
     n_feasible_grasps: int = 0
     grasp_rank: int = -1
+    n_attempts: int = 0
     n_ik_solves: int = 0
     grasp_score: float = float("nan")
     X_WO_final: list = field(default_factory=list)
@@ -79,7 +83,8 @@ class EpisodeOptions:
     pictures: bool = False
     meshcat_html: bool = False
     warmup_time: float = 0.2
-    max_plan_attempts: int = 8
+    max_plan_attempts: int = 8           # grasp candidates tried by the planner per pick
+    max_pick_attempts: int = 3           # picks tried while the object is still in the source bin
     min_object_points: int = 30
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
                                          # may keep rolling slowly on a frictionless-rolling floor)
@@ -176,6 +181,8 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
                           else f"object ended outside both bins at {np.round(X_final[:3, 3], 3).tolist()}")
             elif not resting:
                 reason = "object still moving at the end"
+            if reason and rec.n_attempts > 1:
+                reason = f"after {rec.n_attempts} pick attempts: {reason}"
         rec.reason = reason
         if meshcat is not None:
             meshcat.StopRecording()
@@ -195,69 +202,97 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
     sim.AdvanceTo(opts.warmup_time)
     data: dict = {}
     pictures["_data"] = data
-
-    t0 = time.perf_counter()
-    source, target = scenario.bins[0].name, scenario.bins[1].name
-    obs = perception.observe_bin(station, ctx, source)
-    if len(obs.p_W) < opts.min_object_points:  # first bin empty: look into the second one
-        obs = perception.observe_bin(station, ctx, target)
-        source, target = target, source
-    rec.t_perception_s = time.perf_counter() - t0
-    rec.source_bin, rec.target_bin = source, target
-    rec.n_cloud_points = int(len(obs.p_W))
-    data["obs"] = obs
-    if opts.pictures:
-        data["before"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
-    if len(obs.p_W) < opts.min_object_points:
-        return finish(f"no object seen in either bin ({len(obs.p_W)} points)")
-
-    t0 = time.perf_counter()
-    seed_mask = seed_mask_fn(obs) if seed_mask_fn is not None else None
-    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker, seed_mask=seed_mask)
-    rec.t_grasp_search_s = time.perf_counter() - t0
-    rec.n_grasp_candidates = len(found.grasps)
-    rec.n_feasible_grasps = int(found.feasible.sum())
-    data["grasps"] = found
-    if not found.feasible.any():
-        rec.t_start_to_plan_s = time.perf_counter() - t_start
-        return finish(found.reason)
-
-    t0 = time.perf_counter()
-    q_now = plant.GetPositions(plant_ctx, station.handles.iiwa)
     rim = max(b.floor_height + b.inner_size[2] for b in scenario.bins)
-    plan = None
-    reasons = []
-    for rank in found.order[: opts.max_plan_attempts]:
-        X_WG = found.grasps.X_WG[rank]
-        hang = X_WG[2, 3] - obs.p_W[:, 2].min()  # how far the object reaches below G
-        lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
-        candidate = tools.planner.plan_pick_and_place(X_WG, q_now, ctx.get_time(), source, target, lift_z)
-        rec.n_ik_solves += candidate.n_ik_solves
-        if candidate.success:
-            plan, rec.grasp_rank = candidate, int(rank)
-            rec.grasp_score = float(found.grasps.score[rank])
-            break
-        reasons.append(candidate.reason)
-    rec.t_planning_s = time.perf_counter() - t0
-    rec.t_start_to_plan_s = time.perf_counter() - t_start
-    if plan is None:
-        common = max(set(reasons), key=reasons.count)
-        return finish(f"no feasible motion plan for {len(reasons)} grasp candidates (most often: {common})")
-    data["plan"] = plan
-    data["X_WG"] = found.grasps.X_WG[rec.grasp_rank]
+    source, target = scenario.bins[0].name, scenario.bins[1].name
+    home = np.asarray(scenario.iiwa_home, dtype=float)
+    previous_plan = None
 
-    # --- execute ---------------------------------------------------------------------------
-    t0 = time.perf_counter()
-    station.iiwa_source.UpdateTrajectory(plan.q_traj)
-    station.wsg_source.UpdateTrajectory(plan.wsg_traj)
-    if opts.pictures:
-        sim.AdvanceTo(plan.times["lift"])
-        data["during"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
-    sim.AdvanceTo(plan.t_end + scenario.timings.final_settle_time)
+    for attempt in range(1, opts.max_pick_attempts + 1):
+        rec.n_attempts = attempt
+        if previous_plan is not None:  # a failed pick: back home (via above the target bin)
+            q_now = plant.GetPositions(plant_ctx, station.handles.iiwa)
+            traj, t_home = tools.planner.joint_path(
+                [q_now, previous_plan.keyframes["preplace"], home], ctx.get_time())
+            station.iiwa_source.UpdateTrajectory(traj)
+            station.wsg_source.UpdateTrajectory(tools.planner.hold_open(ctx.get_time(), t_home))
+            sim.AdvanceTo(t_home + 0.3)
+
+        # look: the task state machine (first bin holds the object -> pick there, else the second)
+        t0 = time.perf_counter()
+        if attempt == 1:
+            obs = perception.observe_bin(station, ctx, source)
+            if len(obs.p_W) < opts.min_object_points:  # first bin empty: look into the second one
+                obs = perception.observe_bin(station, ctx, target)
+                source, target = target, source
+            rec.source_bin, rec.target_bin = source, target
+        else:
+            obs = perception.observe_bin(station, ctx, source)
+        rec.t_perception_s += time.perf_counter() - t0
+        rec.n_cloud_points = int(len(obs.p_W))
+        data["obs"] = obs
+        if opts.pictures and attempt == 1:
+            data["before"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
+        if len(obs.p_W) < opts.min_object_points:
+            where = "either bin" if attempt == 1 else source
+            return finish(_attempt_reason(attempt, f"no object seen in {where} ({len(obs.p_W)} points)"))
+
+        t0 = time.perf_counter()
+        seed_mask = seed_mask_fn(obs) if seed_mask_fn is not None else None
+        found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker, seed_mask=seed_mask)
+        rec.t_grasp_search_s += time.perf_counter() - t0
+        rec.n_grasp_candidates = len(found.grasps)
+        rec.n_feasible_grasps = int(found.feasible.sum())
+        data["grasps"] = found
+        if not found.feasible.any():
+            if attempt == 1:
+                rec.t_start_to_plan_s = time.perf_counter() - t_start
+            return finish(_attempt_reason(attempt, found.reason))
+
+        t0 = time.perf_counter()
+        q_now = plant.GetPositions(plant_ctx, station.handles.iiwa)
+        plan = None
+        reasons = []
+        for rank in found.order[: opts.max_plan_attempts]:
+            X_WG = found.grasps.X_WG[rank]
+            hang = X_WG[2, 3] - obs.p_W[:, 2].min()  # how far the object reaches below G
+            lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
+            candidate = tools.planner.plan_pick_and_place(X_WG, q_now, ctx.get_time(), source, target, lift_z)
+            rec.n_ik_solves += candidate.n_ik_solves
+            if candidate.success:
+                plan, rec.grasp_rank = candidate, int(rank)
+                rec.grasp_score = float(found.grasps.score[rank])
+                break
+            reasons.append(candidate.reason)
+        rec.t_planning_s += time.perf_counter() - t0
+        if attempt == 1:
+            rec.t_start_to_plan_s = time.perf_counter() - t_start
+        if plan is None:
+            common = max(set(reasons), key=reasons.count)
+            return finish(_attempt_reason(
+                attempt, f"no feasible motion plan for {len(reasons)} grasp candidates (most often: {common})"))
+        data["plan"] = plan
+        data["X_WG"] = found.grasps.X_WG[rec.grasp_rank]
+
+        # --- execute -----------------------------------------------------------------------
+        t0 = time.perf_counter()
+        station.iiwa_source.UpdateTrajectory(plan.q_traj)
+        station.wsg_source.UpdateTrajectory(plan.wsg_traj)
+        if opts.pictures:
+            sim.AdvanceTo(plan.times["lift"])
+            data["during"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
+        sim.AdvanceTo(plan.t_end + scenario.timings.final_settle_time)
+        rec.t_execution_wall_s += time.perf_counter() - t0
+        previous_plan = plan
+        X_now = plant.EvalBodyPoseInWorld(plant_ctx, station.handles.object_body).GetAsMatrix4()
+        if not object_in_bin(scenario, source, X_now):
+            break  # placed (finish() checks it is resting in the target) or lost outside
     if opts.pictures:
         data["after"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
-    rec.t_execution_wall_s = time.perf_counter() - t0
     return finish()
+
+
+def _attempt_reason(attempt: int, reason: str) -> str:
+    return reason if attempt == 1 else f"pick attempt {attempt}: {reason}"
 
 
 # ------------------------------------------------------------------------------ pictures

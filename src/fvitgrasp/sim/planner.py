@@ -227,6 +227,25 @@ class MotionPlanner:
         best.n_ik_solves = self.n_ik - n_ik0
         return best
 
+    def joint_path(self, qs: list, t_start: float):
+        """(trajectory, t_end): straight joint-space segments through the configurations
+        ``qs`` (stopping at each), timed like the pick-and-place segments."""
+        from pydrake.trajectories import PiecewisePolynomial
+
+        tm = self.scenario.timings
+        times = [t_start]
+        for qa, qb in zip(qs[:-1], qs[1:]):
+            times.append(times[-1] + self.segment_time(np.asarray(qa), np.asarray(qb), tm.min_segment_time))
+        Q = np.column_stack([np.asarray(q, dtype=float) for q in qs])
+        return PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q)), times[-1]
+
+    def hold_open(self, t_start: float, t_end: float):
+        """A WSG schedule that keeps the gripper open from ``t_start`` to ``t_end``."""
+        from pydrake.trajectories import PiecewisePolynomial
+
+        w = np.full((1, 2), self.open_width)
+        return PiecewisePolynomial.FirstOrderHold(np.array([t_start, max(t_end, t_start + 1e-3)]), w)
+
     @staticmethod
     def _base_yaw(X_map: np.ndarray) -> float | None:
         """The angle of ``X_map`` when it is a rotation about the world z axis through the
