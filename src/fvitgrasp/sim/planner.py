@@ -14,7 +14,9 @@ robot base), raised by a clearance, so the object is set down as it was picked u
 Consecutive keyframes are joined by straight joint-space segments with zero velocity at each
 keyframe (cubic Hermite, so every segment stays on its straight line and can be checked for
 collisions by sampling it). The WSG opening follows a piecewise-linear schedule: open until
-the grasp keyframe, closed while carrying, open again at the place keyframe.
+the grasp keyframe, closing to zero width over ``close_time`` (the fingers meet the object
+slowly), then on to ``grip_command`` (below zero: the squeeze saturates at the force limit)
+over ``squeeze_time``, held while carrying, open again at the place keyframe.
 
 Every failure returns a :class:`Plan` with ``success=False`` and a ``reason``; nothing raises.
 """
@@ -298,7 +300,8 @@ class MotionPlanner:
             times.append(t)
             qs.append(keyframes[name])
             arrival[name] = t
-            hold = tm.close_time if name == "grasp" else tm.open_time if name == "place" else 0.0
+            hold = (tm.close_time + tm.squeeze_time if name == "grasp"
+                    else tm.open_time if name == "place" else 0.0)
             if hold > 0:
                 t += hold
                 times.append(t)
@@ -306,9 +309,11 @@ class MotionPlanner:
         Q = np.column_stack(qs)
         q_traj = PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q))
         ow = self.open_width
-        wsg_t = [t_start, arrival["grasp"], arrival["grasp"] + tm.close_time,
+        grip = self.scenario.gripper.grip_command
+        t_closed = arrival["grasp"] + tm.close_time
+        wsg_t = [t_start, arrival["grasp"], t_closed, t_closed + tm.squeeze_time,
                  arrival["place"], arrival["place"] + tm.open_time, t + tm.final_settle_time]
-        wsg_w = [ow, ow, closed, closed, ow, ow]
+        wsg_w = [ow, ow, closed, grip, grip, ow, ow]
         wsg_traj = PiecewisePolynomial.FirstOrderHold(np.array(wsg_t), np.array(wsg_w).reshape(1, -1))
         return Plan(True, "", q_traj, wsg_traj, keyframes, poses, arrival, t_end=t)
 

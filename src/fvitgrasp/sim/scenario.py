@@ -120,12 +120,19 @@ class DropSpec:
 class GripperSettings:
     """WSG 50 command settings: open width (m, at most 0.11, the WSG 50 joint limits), force
     limit (N, the WSG 50's rated maximum grip force is 80) of the position controller, and
-    how far (m) the pre-grasp pose backs off along the approach axis."""
+    how far (m) the pre-grasp pose backs off along the approach axis.
+
+    ``grip_command`` is the width (m) commanded while holding. Drake's
+    ``SchunkWsgPositionController`` squeezes with ``kp_command x (commanded - actual width)``
+    (kp_command = 200 N/m), saturated at ``force_limit``; commanding width 0 would squeeze a
+    4 cm object with only 8 N. Commanding -0.4 m makes the squeeze saturate at the force
+    limit for any object, as the real WSG's force-controlled grasp command does."""
 
     name: str = "wsg_50"
     open_width: float = 0.11
     force_limit: float = 80.0
     pregrasp_distance: float = 0.10
+    grip_command: float = -0.4
 
 
 @dataclass
@@ -133,6 +140,7 @@ class Timings:
     """Durations (s, simulated) of the scheduled motion and the speed limit of the plan."""
 
     close_time: float = 0.6
+    squeeze_time: float = 0.3
     open_time: float = 0.5
     lift_height: float = 0.25
     place_clearance: float = 0.03
