@@ -26,7 +26,8 @@ class LossRecorder(L.Callback):
         self.losses.append(float(outputs["loss"]))
 
 
-@pytest.mark.parametrize("head", ["rect", "rect_cossin"])
+# about 25 s each on the shared 2-core machine; the second encoding is marked slow
+@pytest.mark.parametrize("head", ["rect", pytest.param("rect_cossin", marks=pytest.mark.slow)])
 def test_overfits_four_images(cornell_sample_dir, head):
     L.seed_everything(0, verbose=False)
     dataset = CornellDataset(cornell_sample_dir)
