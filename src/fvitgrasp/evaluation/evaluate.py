@@ -135,7 +135,8 @@ def evaluate(
 ) -> dict[str, Any]:
     """Score ``checkpoint`` on ``dataset_root``; returns the report dict (see module doc).
 
-    ``split=None`` uses the split recorded in the checkpoint. Report keys: ``accuracy``,
+    ``split=None`` uses the split recorded in the checkpoint; ``object_ids=None`` uses the
+    object table recorded at training time when that file still exists. Report keys: ``accuracy``,
     ``accuracy_std`` (over folds), ``n_images``, ``n_success``, ``split``, ``checkpoints``,
     ``folds`` (one entry per evaluated fold: ``checkpoint``, ``fold``, ``mode``,
     ``accuracy``, ``n_images``, ``n_success``), ``images`` (per image: ``scene_id``,
@@ -152,6 +153,15 @@ def evaluate(
     paths = _fold_checkpoints(checkpoint)
     if split != "kfold" and len(paths) != 1:
         raise ValueError(f"split {split!r} evaluates one checkpoint, found {len(paths)}; use split='kfold'")
+    if object_ids is None:  # the object table the run was trained with, if it is still there
+        from fvitgrasp.models.checkpoint_io import read_sidecar
+
+        try:
+            recorded = (read_sidecar(paths[0])[1].get("split") or {}).get("object_ids")
+        except (FileNotFoundError, ValueError):
+            recorded = None  # from_checkpoint below reports a broken checkpoint properly
+        if recorded and Path(recorded).is_file():
+            object_ids = recorded
     dataset = CornellDataset(dataset_root, object_ids_path=object_ids)
     report_warnings: list[str] = []
     fold_reports: list[dict[str, Any]] = []
