@@ -36,7 +36,8 @@ def register(subparsers) -> None:
     p.add_argument("--folds", type=int, default=None, help="number of folds (default: the checkpoint's)")
     p.add_argument("--split-seed", type=int, default=None, help="fold-assignment seed (default: the checkpoint's)")
     p.add_argument("--object-ids", default=None, metavar="PATH",
-                   help="Cornell object-id table for object-wise splits (default: none)")
+                   help="Cornell object-id table for object-wise splits (default: the one recorded "
+                   "in the checkpoint, if that file exists)")
     p.add_argument("--batch-size", type=int, default=16, help="images per forward pass (default: 16)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--out", default=None, metavar="REPORT.json", help="write the JSON report here (default: none)")
