@@ -24,13 +24,17 @@ def one_torch_thread():
 @pytest.fixture(scope="module")
 def trained_run(cornell_sample_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    torch.set_num_threads(1)
-    rc = main([
-        "train", "--dataset", str(cornell_sample_dir), "--model", "fvit_grasp_tiny",
-        "--head", "rect_cossin", "--img-size", "64", "--crop-size", "240",
-        "--max-steps", "2", "--batch-size", "4", "--num-workers", "0",
-        "--out", str(out), "--seed", "1", "--no-progress",
-    ])
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # module-scoped: set up before the per-test fixture
+    try:
+        rc = main([
+            "train", "--dataset", str(cornell_sample_dir), "--model", "fvit_grasp_tiny",
+            "--head", "rect_cossin", "--img-size", "64", "--crop-size", "240",
+            "--max-steps", "2", "--batch-size", "4", "--num-workers", "0",
+            "--out", str(out), "--seed", "1", "--no-progress",
+        ])
+    finally:
+        torch.set_num_threads(before)
     assert rc == 0
     return out
 
