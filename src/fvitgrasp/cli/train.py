@@ -10,9 +10,12 @@ DESCRIPTION = """\
 Train a grasp-rectangle detector (FViT-Grasp: LITv2 backbone + regression head) on a dataset
 in the Cornell layout, with the Cornell protocol: k-fold cross-validation (image-wise or
 object-wise), one random positive rectangle per image per epoch, random joint
-augmentation, validation with the rectangle metric on un-augmented centre crops.
+augmentation, validation with the rectangle metric on un-augmented centre crops of a
+validation part carved out of the training folds (--val-fraction); the held-out test fold
+is never seen, not even to pick the best checkpoint.
 
-Writes OUT/best.safetensors and OUT/last.safetensors (+ .json config), Lightning state in
+Writes OUT/best.safetensors (best validation accuracy) and OUT/last.safetensors
+(+ .json config), Lightning state in
 OUT/lightning/ for --resume, and CSV logs in OUT/logs/. With --fold all, every fold is
 trained into OUT/fold<K>/ (what `fvitgrasp evaluate OUT --split kfold` reads).
 """
@@ -62,6 +65,10 @@ def register(subparsers) -> None:
                    help=f"number of cross-validation folds (default: {defaults.folds})")
     g.add_argument("--split-seed", type=int, default=defaults.split_seed,
                    help=f"seed of the fold assignment (default: {defaults.split_seed})")
+    g.add_argument("--val-fraction", type=float, default=defaults.val_fraction,
+                   help="share of the training folds held out for validation, which picks "
+                   "best.safetensors (objects stay whole under --split object); 0 = no "
+                   f"validation, best = last (default: {defaults.val_fraction:g})")
     g.add_argument("--object-ids", default=None, metavar="PATH",
                    help="Cornell object-id table for --split object (default: contiguous "
                    "blocks of scenes stand in for objects)")
@@ -105,7 +112,7 @@ def register(subparsers) -> None:
     g.add_argument("--num-workers", type=int, default=defaults.num_workers,
                    help=f"DataLoader worker processes (default: {defaults.num_workers})")
     g.add_argument("--val-every", type=int, default=defaults.val_every,
-                   help=f"validate every N epochs (default: {defaults.val_every})")
+                   help=f"validate (on the --val-fraction part) every N epochs (default: {defaults.val_every})")
     g.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every,
                    help="write the Lightning resume checkpoint every N steps "
                    f"(default: {defaults.checkpoint_every}; also at the end and on interruption)")
@@ -130,6 +137,7 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         fold=fold,
         folds=args.folds,
         split_seed=args.split_seed,
+        val_fraction=args.val_fraction,
         object_ids=args.object_ids,
         positive=args.positive,
         augment=AugmentConfig(enabled=not args.no_augment),

@@ -10,7 +10,11 @@ Splits:
 
 - ``"image"`` / ``"object"``: the held-out fold of a k-fold split. By default the fold,
   the number of folds and the split seed are the ones recorded in the checkpoint at
-  training time, so the test scenes are exactly those the run never trained on.
+  training time, so the test scenes are exactly those the run never trained on. Training
+  picks ``best.safetensors`` on a validation part carved out of its training folds
+  (``TrainConfig.val_fraction``), so the held-out fold is an honest test set for both
+  ``best`` and ``last``; an older checkpoint that was selected on its test fold is scored
+  with a warning in the report.
 - ``"kfold"``: one checkpoint per fold (a list, or a folder of ``fold*/best.safetensors``
   as ``fvitgrasp train --fold all`` writes); each is scored on its own held-out fold and the
   report's ``accuracy`` is the mean over folds (with their standard deviation).
@@ -191,6 +195,13 @@ def evaluate(
                 report_warnings.append(
                     f"{path}: trained on a dataset of {recorded_n} scenes, evaluated on "
                     f"{len(dataset)} scenes in {dataset_root}; the held-out fold differs"
+                )
+            if split != "train" and "selection" not in meta and meta.get("val_accuracy") is not None:
+                report_warnings.append(
+                    f"{path}: written by a run that validated on its held-out fold (before "
+                    "validation parts were carved out of the training folds), so a best "
+                    "checkpoint was chosen on these very test scenes and its accuracy is "
+                    "optimistic; score last.safetensors or retrain"
                 )
             if split == "kfold":
                 if fold_id in seen_folds:

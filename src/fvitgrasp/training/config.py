@@ -45,6 +45,9 @@ class TrainConfig:
     fold: int = 0
     folds: int = 5
     split_seed: int = 0
+    # share of the training folds held out for validation (model selection: best.safetensors);
+    # the test fold is never seen during training, not even for selection. 0: no validation.
+    val_fraction: float = 0.1
     object_ids: str | None = None  # Cornell object-id table for object-wise splits
     positive: str = "random"  # "random" (Cornell protocol) or "first" (debugging / overfit)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -85,6 +88,8 @@ class TrainConfig:
             (self.loss in LOSSES, f"loss must be one of {LOSSES}, found {self.loss!r}"),
             (self.positive in ("random", "first"),
              f"positive must be 'random' or 'first', found {self.positive!r}"),
+            (0.0 <= self.val_fraction < 1.0,
+             f"val_fraction must be in [0, 1), found {self.val_fraction}"),
             (self.folds >= 2, f"folds must be >= 2, found {self.folds}"),
             (0 <= self.fold < self.folds, f"fold must be in [0, {self.folds}), found {self.fold}"),
             (self.img_size > 0 and self.img_size % 32 == 0,

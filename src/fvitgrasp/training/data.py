@@ -55,6 +55,40 @@ def split_indices(
     return np.asarray(train_idx, dtype=np.int64), np.asarray(test_idx, dtype=np.int64)
 
 
+def validation_split(
+    dataset: CornellDataset, train_idx: np.ndarray, mode: str, fraction: float, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(fit_idx, val_idx)``: a validation part carved out of a fold's training scenes.
+
+    Model selection (``best.safetensors``) happens on ``val_idx``, so the held-out test fold
+    is never looked at during training. ``mode="object"`` keeps objects whole (the
+    dataset's object ids, or a contiguous block without them), ``mode="image"`` draws scenes
+    at random; both seeded. ``fraction=0`` gives no validation part (``val_idx`` empty).
+    """
+    from fvitgrasp.data.splits import image_wise_split, object_wise_split
+
+    train_idx = np.asarray(train_idx, dtype=np.int64)
+    if fraction == 0:
+        return train_idx, np.zeros(0, dtype=np.int64)
+    if len(train_idx) < 2:
+        raise ValueError(
+            f"val_fraction={fraction}: the training part has {len(train_idx)} scene(s), "
+            "too few to hold some out for validation (use val_fraction=0)"
+        )
+    if mode == "object":
+        ids = dataset.object_ids
+        sub_ids = None if ids is None else np.asarray(ids)[train_idx]
+        if sub_ids is not None and len(np.unique(sub_ids)) < 2:
+            raise ValueError(
+                "val_fraction > 0 with an object-wise split needs at least 2 objects in the "
+                "training folds (use val_fraction=0)"
+            )
+        fit, val = object_wise_split(len(train_idx), fraction, object_ids=sub_ids, seed=seed)
+    else:
+        fit, val = image_wise_split(len(train_idx), fraction, seed=seed)
+    return train_idx[fit], train_idx[val]
+
+
 @dataclass(frozen=True)
 class InputGeometry:
     """How a scene image becomes a model input: square centre crop, then resize."""

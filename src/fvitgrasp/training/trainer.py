@@ -3,7 +3,8 @@
 Output directory layout::
 
     OUT/
-      best.safetensors + best.json     project checkpoint, best validation accuracy
+      best.safetensors + best.json     project checkpoint, best accuracy on the validation part
+                                       (carved out of the training folds; = last without one)
       last.safetensors + last.json     project checkpoint, latest state
       train_config.json                the run's TrainConfig
       lightning/last.ckpt              Lightning state for --resume (every N steps, and at the end)
@@ -127,6 +128,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         InputGeometry,
         make_loader,
         split_indices,
+        validation_split,
     )
     from fvitgrasp.training.export import ExceptionCheckpoint, ExportCheckpoints
     from fvitgrasp.training.module import GraspLitModule
@@ -148,15 +150,22 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     train_idx, test_idx = split_indices(
         cornell, config.split, config.fold, config.folds, config.split_seed
     )
+    # The test fold is never seen here: validation (and so best.safetensors) uses a part
+    # carved out of the training folds.
+    fit_idx, val_idx = validation_split(
+        cornell, train_idx, config.split, config.val_fraction, config.split_seed
+    )
     geometry = InputGeometry(config.img_size, config.crop_size)
     train_set = GraspTrainingSet(
-        cornell, train_idx, geometry, config.head, config.augment, config.positive, cache_images
+        cornell, fit_idx, geometry, config.head, config.augment, config.positive, cache_images
     )
-    val_set = GraspEvaluationSet(cornell, test_idx, geometry, cache_images)
     train_loader = make_loader(train_set, config.batch_size, train=True,
                                num_workers=config.num_workers, seed=config.seed)
-    val_loader = make_loader(val_set, config.batch_size, train=False,
-                             num_workers=config.num_workers, seed=config.seed)
+    val_loader = None
+    if len(val_idx):
+        val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images)
+        val_loader = make_loader(val_set, config.batch_size, train=False,
+                                 num_workers=config.num_workers, seed=config.seed)
 
     module = GraspLitModule(
         model_name=config.model,
@@ -182,7 +191,11 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
             "object_ids": config.object_ids,
             "dataset_size": len(cornell),
             "test_scene_ids": [cornell[int(i)].scene_id for i in test_idx],
+            "val_fraction": config.val_fraction,
+            "val_scene_ids": [cornell[int(i)].scene_id for i in val_idx],
         },
+        # what best.safetensors was chosen on: never the test fold
+        "selection": "validation" if len(val_idx) else "last",
         "train_config": config.to_dict(),
     }
     _write_json_atomic(out_dir / "train_config.json", config.to_dict())

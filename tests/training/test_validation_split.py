@@ -1,0 +1,79 @@
+"""Model selection never looks at the test fold: the validation part is carved out of the
+training folds, and evaluate() flags checkpoints that were selected on their test fold."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fvitgrasp.data.cornell import CornellDataset
+from fvitgrasp.training.config import TrainConfig
+from fvitgrasp.training.data import split_indices, validation_split
+from fvitgrasp.training.trainer import train
+
+
+@pytest.fixture(scope="module")
+def sample(cornell_sample_dir):
+    return CornellDataset(cornell_sample_dir)
+
+
+@pytest.mark.parametrize("mode", ["image", "object"])
+def test_validation_part_is_inside_the_training_folds(sample, mode):
+    train_idx, test_idx = split_indices(sample, mode, fold=1, folds=5, seed=3)
+    fit, val = validation_split(sample, train_idx, mode, 0.25, seed=3)
+    assert len(val) == 2 and len(fit) == len(train_idx) - 2  # round(8 * 0.25)
+    assert not set(val) & set(test_idx) and not set(val) & set(fit)
+    assert sorted(np.concatenate([fit, val])) == sorted(train_idx)
+    again = validation_split(sample, train_idx, mode, 0.25, seed=3)
+    assert np.array_equal(again[1], val)  # seeded
+
+
+def test_object_mode_keeps_objects_whole(tmp_path, sample):
+    table = tmp_path / "z.txt"
+    # 10 scenes, objects of 2 scenes each: a0 a0 a1 a1 ...
+    table.write_text("".join(f"{sid} obj{k // 2}\n" for k, sid in enumerate(sample.scene_ids)))
+    ds = CornellDataset(sample.root, object_ids_path=table)
+    train_idx, _ = split_indices(ds, "object", fold=0, folds=5, seed=0)
+    fit, val = validation_split(ds, train_idx, "object", 0.25, seed=1)
+    ids = ds.object_ids
+    assert len(val) and not set(ids[fit]) & set(ids[val])
+
+
+def test_zero_fraction_means_no_validation(sample):
+    train_idx, _ = split_indices(sample, "image", fold=0)
+    fit, val = validation_split(sample, train_idx, "image", 0.0)
+    assert len(val) == 0 and np.array_equal(fit, train_idx)
+    with pytest.raises(ValueError, match="val_fraction"):
+        TrainConfig(dataset="d", out="o", val_fraction=1.0)
+
+
+def test_run_records_disjoint_validation_and_test_scenes(cornell_sample_dir, tmp_path):
+    result = train(TrainConfig(
+        dataset=str(cornell_sample_dir), out=str(tmp_path), model="fvit_grasp_tiny", img_size=64,
+        crop_size=240, batch_size=4, max_steps=2, epochs=-1, num_workers=0, progress_bar=False,
+        val_fraction=0.25,
+    ))
+    meta = json.loads((tmp_path / "best.json").read_text())["metadata"]
+    split = meta["split"]
+    assert meta["selection"] == "validation" and len(split["val_scene_ids"]) == 2
+    assert not set(split["val_scene_ids"]) & set(split["test_scene_ids"])
+    assert result.best_val_accuracy is not None  # validation ran, on the validation part
+
+
+def test_evaluate_warns_about_test_fold_selection(cornell_sample_dir, tmp_path):
+    from fvitgrasp.evaluation.evaluate import evaluate
+    from fvitgrasp.models.checkpoint_io import save_checkpoint
+    from fvitgrasp.models.registry import create_model
+
+    model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
+    split = {"mode": "image", "fold": 0, "folds": 5, "seed": 0}
+    base = {"head_type": "rect", "img_size": 64, "crop_size": 240, "split": split}
+    old = save_checkpoint(tmp_path / "old.safetensors", model, {**base, "val_accuracy": 0.5})
+    new = save_checkpoint(tmp_path / "new.safetensors", model,
+                          {**base, "val_accuracy": 0.5, "selection": "validation"})
+    with pytest.warns(UserWarning, match="optimistic"):
+        report = evaluate(old, cornell_sample_dir, progress=False)
+    assert any("optimistic" in w for w in report["warnings"])
+    assert not evaluate(new, cornell_sample_dir, progress=False)["warnings"]
