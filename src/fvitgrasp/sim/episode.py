@@ -154,7 +154,8 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
         meshcat.StartRecording(set_visualizations_while_recording=False)
     plant = station.plant
     plant_ctx = plant.GetMyContextFromRoot(ctx)
-    pictures: dict[str, object] = {}
+    pictures: dict[str, str] = {}
+    data: dict = {}  # what the pictures are drawn from: observation, grasps, frames
 
     def _is_resting() -> bool:
         v = plant.EvalBodySpatialVelocityInWorld(plant_ctx, station.handles.object_body)
@@ -192,16 +193,14 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
                 _atomic_write(path, meshcat.StaticHtml())
                 pictures["meshcat_html"] = path.name
         if opts.pictures and opts.out_dir is not None:
-            pictures.update(_save_pictures(opts.out_dir, scenario, pictures.pop("_data", {})))
-        rec.pictures = {k: v for k, v in pictures.items() if isinstance(v, str)}
+            pictures.update(_save_pictures(opts.out_dir, scenario, data))
+        rec.pictures = dict(pictures)
         rec.t_wall_s = time.perf_counter() - t_episode
         return rec
 
     # --- the station simulation starts: everything up to the plan is timed from here ----
     t_start = time.perf_counter()
     sim.AdvanceTo(opts.warmup_time)
-    data: dict = {}
-    pictures["_data"] = data
     rim = max(b.floor_height + b.inner_size[2] for b in scenario.bins)
     source, target = scenario.bins[0].name, scenario.bins[1].name
     home = np.asarray(scenario.iiwa_home, dtype=float)

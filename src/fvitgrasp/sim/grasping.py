@@ -96,7 +96,7 @@ class GripperCollisionChecker:
         from pydrake.systems.framework import DiagramBuilder
 
         from fvitgrasp.sim.models import BIN_URL, WSG_URL, make_parser
-        from fvitgrasp.sim.station import _rigid
+        from fvitgrasp.sim.station import rigid_transform
 
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
@@ -105,7 +105,7 @@ class GripperCollisionChecker:
         (wsg,) = parser.AddModels(url=WSG_URL)
         for spec in scenario.bins:
             (b,) = parser.AddModels(url=BIN_URL)
-            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("bin_base", b), _rigid(spec.X_WB()))
+            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("bin_base", b), rigid_transform(spec.X_WB()))
         plant.Finalize()
         self.plant, self.scene_graph = plant, scene_graph
         self.diagram = builder.Build()

@@ -23,7 +23,6 @@ Every failure returns a :class:`Plan` with ``success=False`` and a ``reason``; n
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -202,9 +201,8 @@ class MotionPlanner:
         n_ik0 = self.n_ik
         approach_W = X_WG_grasp[:3, 1]
         X_place_map = self.place_map(source_bin, target_bin)
-        best: Plan | None = None
         last_reason = "inverse kinematics found no pre-grasp configuration"
-        for flip in (0.0, np.pi):
+        for flip in (0.0, np.pi):  # the gripper is symmetric about its approach axis
             X_grasp = X_WG_grasp @ _rot_y(flip)
             poses = {
                 "pregrasp": _translate(X_grasp, -gr.pregrasp_distance * approach_W),
@@ -216,18 +214,11 @@ class MotionPlanner:
             poses["retreat"] = _translate(poses["place"], -gr.pregrasp_distance * (X_place_map[:3, :3] @ approach_W))
             poses["retreat"][2, 3] = max(poses["retreat"][2, 3], poses["preplace"][2, 3] - 0.1)
             plan = self._plan_keyframes(poses, q_start, t_start, self._base_yaw(X_place_map))
-            if plan.success:
-                cost = np.sum(np.abs(plan.keyframes["grasp"] - q_start))
-                if best is None or cost < best._cost:  # type: ignore[attr-defined]
-                    plan._cost = cost  # type: ignore[attr-defined]
-                    best = plan
-                    break  # first feasible version is good enough (keeps planning fast)
-            else:
-                last_reason = plan.reason
-        if best is None:
-            return Plan(False, last_reason, n_ik_solves=self.n_ik - n_ik0)
-        best.n_ik_solves = self.n_ik - n_ik0
-        return best
+            if plan.success:  # the first feasible version is taken (keeps planning fast)
+                plan.n_ik_solves = self.n_ik - n_ik0
+                return plan
+            last_reason = plan.reason
+        return Plan(False, last_reason, n_ik_solves=self.n_ik - n_ik0)
 
     def joint_path(self, qs: list, t_start: float):
         """(trajectory, t_end): straight joint-space segments through the configurations
@@ -316,10 +307,3 @@ class MotionPlanner:
         wsg_w = [ow, ow, closed, grip, grip, ow, ow]
         wsg_traj = PiecewisePolynomial.FirstOrderHold(np.array(wsg_t), np.array(wsg_w).reshape(1, -1))
         return Plan(True, "", q_traj, wsg_traj, keyframes, poses, arrival, t_end=t)
-
-
-def timed(fn, *args, **kwargs):
-    """(result, wall seconds) of ``fn(*args, **kwargs)``."""
-    t0 = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, time.perf_counter() - t0

@@ -44,7 +44,8 @@ IIWA_KI = 1.0
 IIWA_KD = 20.0
 
 
-def _rigid(X: np.ndarray):
+def rigid_transform(X: np.ndarray):
+    """A 4x4 numpy pose as a pydrake ``RigidTransform``."""
     from pydrake.math import RigidTransform
 
     return RigidTransform(np.asarray(X, dtype=float))
@@ -111,7 +112,7 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         parser.SetAutoRenaming(True)
         (bin_instance,) = parser.AddModels(url=BIN_URL)
         plant.RenameModelInstance(bin_instance, spec.name)
-        plant.WeldFrames(world, plant.GetFrameByName("bin_base", bin_instance), _rigid(spec.X_WB()))
+        plant.WeldFrames(world, plant.GetFrameByName("bin_base", bin_instance), rigid_transform(spec.X_WB()))
         bins[spec.name] = bin_instance
 
     object_instance = body = None
@@ -120,7 +121,7 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         body = plant.GetBodyByName(obj.body, object_instance)
     plant.Finalize()
     if X_WO is not None and body is not None:
-        plant.SetDefaultFloatingBaseBodyPose(body, _rigid(X_WO))
+        plant.SetDefaultFloatingBaseBodyPose(body, rigid_transform(X_WO))
     if with_robot:
         plant.SetDefaultPositions(iiwa, np.asarray(scenario.iiwa_home, dtype=float))
         plant.SetDefaultPositions(wsg, np.array([-0.5, 0.5]) * scenario.gripper.open_width)
@@ -164,10 +165,10 @@ def make_rgbd_sensor(spec: CameraSpec, renderer: str, world_frame_id):
     f = spec.focal_length()
     info = CameraInfo(spec.width, spec.height, f, f, spec.width / 2 - 0.5, spec.height / 2 - 0.5)
     near, far = spec.depth_range
-    core = RenderCameraCore(renderer, info, ClippingRange(0.01, far + 1.0), _rigid(np.eye(4)))
+    core = RenderCameraCore(renderer, info, ClippingRange(0.01, far + 1.0), rigid_transform(np.eye(4)))
     color = ColorRenderCamera(core, False)
     depth = DepthRenderCamera(core, DepthRange(near, far))
-    return RgbdSensor(world_frame_id, _rigid(spec.X_WC()), color, depth)
+    return RgbdSensor(world_frame_id, rigid_transform(spec.X_WC()), color, depth)
 
 
 def camera_specs(scenario: Scenario, include_picture: bool = True) -> list[CameraSpec]:

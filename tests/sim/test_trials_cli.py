@@ -1,0 +1,54 @@
+"""``simulate --trials``: resuming skips finished episodes; the summary is computed from them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytestmark = pytest.mark.sim
+
+
+def _record(obj: str, seed: int, success: bool, t: float) -> dict:
+    return {"object": obj, "seed": seed, "method": "geometric", "success": success,
+            "reason": "" if success else "object ended in bin1, not in bin2 (test)",
+            "t_perception_s": t, "t_grasp_search_s": t, "t_planning_s": t,
+            "t_start_to_plan_s": 3 * t, "t_wall_s": 5 * t, "sim_time_s": 10.0,
+            "t_execution_wall_s": t}
+
+
+def test_trials_resume_skips_done_episodes_and_summarises(drake_models, tmp_path, capsys):
+    from fvitgrasp.cli.main import main
+
+    objs = ["004_sugar_box", "009_gelatin_box"]
+    done = [_record(objs[i % 2], i // 2, i != 1, 0.1 * (i + 1)) for i in range(4)]
+    (tmp_path / "episodes.json").write_text(json.dumps(done))
+    argv = ["simulate", "--trials", "4", "--objects", ",".join(objs), "--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "resuming: 4 of 4 episodes already" in out
+    episodes = json.loads((tmp_path / "episodes.json").read_text())
+    assert episodes == done  # nothing re-run
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["n_episodes"] == 4
+    assert summary["success_rate"] == pytest.approx(0.75)
+    assert summary["per_object"]["009_gelatin_box"] == {"n": 2, "success_rate": 0.5}
+    assert summary["per_object"]["004_sugar_box"]["success_rate"] == 1.0
+    assert summary["times"]["t_grasp_search_plus_planning_s"]["max"] == pytest.approx(0.8)
+    assert summary["failures"] == {"object ended in bin1, not in bin2": ["009_gelatin_box/seed0"]}
+    assert (tmp_path / "summary.png").stat().st_size > 1000
+
+
+def test_trials_and_object_are_exclusive(drake_models, tmp_path, capsys):
+    from fvitgrasp.cli.main import main
+
+    assert main(["simulate", "--trials", "2", "--object", "004_sugar_box", "--out", str(tmp_path)]) == 1
+    assert "either --object" in capsys.readouterr().err
+
+
+def test_corrupt_episodes_file_is_reported(drake_models, tmp_path, capsys):
+    from fvitgrasp.cli.main import main
+
+    (tmp_path / "episodes.json").write_text("{not json")
+    assert main(["simulate", "--trials", "1", "--out", str(tmp_path)]) == 1
+    assert "episodes.json: not valid JSON" in capsys.readouterr().err
