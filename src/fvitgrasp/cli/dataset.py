@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 
@@ -70,6 +68,7 @@ def _open(root: str):
 def _show(args: argparse.Namespace) -> int:
     from PIL import Image
 
+    from fvitgrasp.atomic import atomic_output
     from fvitgrasp.cli.main import UserError
     from fvitgrasp.data.draw import draw_scene
 
@@ -95,14 +94,8 @@ def _show(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.exists():
         raise UserError(f"--out {out}: folder {out.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".png", dir=out.parent)
-    os.close(fd)
-    try:
+    with atomic_output(out, suffix=".png") as tmp:
         Image.fromarray(image).save(tmp, format="PNG")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     print(
         f"{scene.scene_id}: {len(scene.positives)} positive, {len(scene.negatives)} negative "
         f"rectangles -> {out}"

@@ -41,12 +41,11 @@ def load_rgb(path) -> "np.ndarray":  # noqa: F821
 def handle(args: argparse.Namespace) -> int:
     import json
     import math
-    import os
-    import tempfile
     from pathlib import Path
 
     from PIL import Image
 
+    from fvitgrasp.atomic import atomic_output
     from fvitgrasp.data.draw import draw_rects
     from fvitgrasp.inference import GraspDetector
 
@@ -60,15 +59,8 @@ def handle(args: argparse.Namespace) -> int:
         print(f"grasp: cx={cx:.1f} cy={cy:.1f} theta={math.degrees(theta):.1f}deg w={w:.1f} h={h:.1f}")
     if args.out:
         out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
         drawn = draw_rects(rgb, rect, color=(230, 0, 0), thickness=2)
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix or ".png")
-        os.close(fd)
-        try:
+        with atomic_output(out, suffix=out.suffix or ".png") as tmp:
             Image.fromarray(drawn).save(tmp)
-            os.replace(tmp, out)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
         print(f"drawn: {out}")
     return 0

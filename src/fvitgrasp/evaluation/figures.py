@@ -7,14 +7,13 @@ scene id, the verdict and the best IoU. Pillow only (no display needed).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw
 
+from fvitgrasp.atomic import atomic_output
 from fvitgrasp.data.draw import draw_rects
 from fvitgrasp.geometry.rects import GraspRects
 
@@ -55,13 +54,6 @@ def save_grid(tiles: Sequence[Image.Image], path: str | Path, columns: int = 4) 
     grid = Image.new("RGB", (columns * tw, rows * th), (255, 255, 255))
     for k, t in enumerate(tiles):
         grid.paste(t, ((k % columns) * tw, (k // columns) * th))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
+    with atomic_output(path, suffix=".png") as tmp:
         grid.save(tmp, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path

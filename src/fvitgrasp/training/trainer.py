@@ -19,16 +19,14 @@ Scaling: ``accelerator`` / ``devices`` / ``strategy`` / ``num_nodes`` go straigh
 from __future__ import annotations
 
 import importlib.util
-import json
-import os
 import signal
-import tempfile
 import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from fvitgrasp.atomic import write_json_atomic
 from fvitgrasp.training.config import TrainConfig
 
 PRECISIONS = ("32-true", "bf16-mixed", "16-mixed", "mixed")
@@ -86,18 +84,6 @@ def find_resume_checkpoint(out_dir: Path, resume: str | None) -> Path | None:
     if not candidates:
         return None
     return max(candidates, key=lambda p: p.stat().st_mtime)
-
-
-def _write_json_atomic(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _loggers(out_dir: Path) -> list:
@@ -198,7 +184,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         "selection": "validation" if len(val_idx) else "last",
         "train_config": config.to_dict(),
     }
-    _write_json_atomic(out_dir / "train_config.json", config.to_dict())
+    write_json_atomic(out_dir / "train_config.json", config.to_dict())
 
     ckpt_dir = out_dir / "lightning"
     exporter = ExportCheckpoints(out_dir, metadata)

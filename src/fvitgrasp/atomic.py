@@ -1,0 +1,48 @@
+"""Atomic file writes: write a temporary file in the target's folder, then ``os.replace``.
+
+A reader (or a crash) never sees a half-written report, figure or config: the file either
+has its old content or its complete new one. Standard library only, so every layer may use
+it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+__all__ = ["atomic_output", "write_json_atomic"]
+
+
+@contextmanager
+def atomic_output(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success it replaces ``path``.
+
+    The temporary name ends in ``suffix`` (default: ``path``'s own suffix, so writers that
+    choose a format by extension, such as Pillow's ``save``, still work). The parent folder
+    is created. On any exception the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.name}.", suffix=suffix or path.suffix or ".tmp"
+    )
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json_atomic(path: str | Path, data: Any, indent: int = 2) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically; returns ``path``."""
+    path = Path(path)
+    with atomic_output(path, suffix=".tmp") as tmp:
+        tmp.write_text(json.dumps(data, indent=indent))
+    return path
