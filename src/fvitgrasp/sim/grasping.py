@@ -28,7 +28,7 @@ from fvitgrasp.sim.scenario import BinSpec, Scenario
 class GraspSearchSettings:
     """Settings of the antipodal search (see ``sample_antipodal_grasps``) and the filters."""
 
-    n_seeds: int = 80
+    n_seeds: int = 120
     n_rotations: int = 5
     depths: tuple = (0.0, 0.012, 0.025, 0.04)
     seed_max_normal_z: float = 0.9     # seed only where |n_z| < this (see search_grasps)
@@ -40,6 +40,8 @@ class GraspSearchSettings:
     top_down_weight: float = 0.5
     com_weight: float = 0.5            # ranking penalty per cm of lever arm to the cloud centroid
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
+    width_margin: float = 0.03         # free opening (m) wanted beside the object ...
+    width_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
 
 
 @dataclass
@@ -152,7 +154,11 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
       gravity's torque about the closing axis turns a held object in the pads (the pads'
       point contacts resist little torsion) until it swings out while it is carried
       and minus ``level_weight * |x_G . z_W|`` (resting objects offer vertical faces; a
-      tilted closing axis on them slips).
+      tilted closing axis on them slips), and minus ``width_weight`` per cm that the free
+      opening beside the object (fully open pad gap minus the object's width between the
+      pads) falls short of ``width_margin``: a camera sees only part of the object, whose
+      hidden side may be wider (a rounded bottle's box-shaped collision model, a box seen
+      diagonally), and a grasp that needs nearly the whole opening then lands a finger on top.
     """
     s = settings or GraspSearchSettings()
     mask = np.abs(np.asarray(n_W)[:, 2]) < s.seed_max_normal_z
@@ -186,7 +192,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         clearance[idx] = np.minimum(c_grasp, c_pre)
         feasible[idx] = clearance[idx] >= s.clearance
     rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.01 \
-        - s.level_weight * np.abs(grasps.X_WG[:, 2, 0])
+        - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
+        - s.width_weight * np.maximum(0.0, s.width_margin - (gripper.pad_gap() - grasps.width)) / 0.01
     order = np.argsort(-np.where(feasible, rank_score, -np.inf), kind="stable")
     grasps = _reorder(grasps, order)
     feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]
