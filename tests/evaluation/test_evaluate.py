@@ -122,3 +122,16 @@ def test_checkpoint_without_split_needs_a_fold(sample, cornell_sample_dir, tmp_p
         evaluate(ckpt, cornell_sample_dir, split="image", progress=False)
     report = evaluate(ckpt, cornell_sample_dir, split="image", fold=0, progress=False)
     assert report["n_images"] == 2
+
+
+def test_bad_batch_size_and_folder_without_kfold_are_clear(cornell_sample_dir, tmp_path):
+    ckpt = oracle_checkpoint(tmp_path / "fold0" / "best.safetensors", GraspRects([320, 240, 0, 40, 20]),
+                             {"mode": "image", "fold": 0, "folds": 5, "seed": 0})
+    with pytest.raises(ValueError, match="batch_size must be an integer >= 1, found 0"):
+        evaluate(ckpt, cornell_sample_dir, batch_size=0, progress=False)
+    with pytest.raises(ValueError, match="n_figures"):
+        evaluate(ckpt, cornell_sample_dir, n_figures=-1, progress=False)
+    oracle_checkpoint(tmp_path / "fold1" / "best.safetensors", GraspRects([320, 240, 0, 40, 20]),
+                      {"mode": "image", "fold": 1, "folds": 5, "seed": 0})
+    with pytest.raises(ValueError, match="folder holds 2.*--split kfold"):
+        evaluate(tmp_path, cornell_sample_dir, progress=False)

@@ -11,8 +11,9 @@ deterministic centre crop the model was trained with. Prints the accuracy; write
 report (--out) with per-image results and, with --figures, example grids (ground truth
 green, prediction red) of successes and failures.
 
---split image|object scores the held-out fold (by default the fold recorded in the
-checkpoint); --split kfold takes one checkpoint per fold (several paths, or a folder of
+--split image|object scores the held-out test fold (by default the fold recorded in the
+checkpoint; training never saw it, and picked best.safetensors on a validation part of
+its training folds); --split kfold takes one checkpoint per fold (several paths, or a folder of
 fold*/best.safetensors from `fvitgrasp train --fold all`) and reports the mean over folds;
 --split all scores every scene; --split train the scenes the checkpoint trained on (a
 fit diagnostic).

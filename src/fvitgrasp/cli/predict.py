@@ -17,7 +17,9 @@ def register(subparsers) -> None:
     p.add_argument("image", metavar="IMAGE", help="RGB image file")
     p.add_argument("--out", default=None, metavar="X.png", help="write the drawn image here (default: none)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
-    p.add_argument("--json", action="store_true", help="print the rectangle as JSON instead of text")
+    p.add_argument("--json", action="store_true",
+                   help="print the rectangle as one JSON object {cx, cy, theta, w, h} (theta in "
+                   "radians, the rest in image pixels) instead of text (default: text)")
     p.set_defaults(func=handle)
 
 

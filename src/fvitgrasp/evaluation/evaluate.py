@@ -152,9 +152,18 @@ def evaluate(
 
     if split is not None and split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, found {split!r}")
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size must be an integer >= 1, found {batch_size!r}")
+    if isinstance(n_figures, bool) or not isinstance(n_figures, (int, np.integer)) or n_figures < 1:
+        raise ValueError(f"n_figures must be an integer >= 1, found {n_figures!r}")
     paths = _fold_checkpoints(checkpoint)
     if split != "kfold" and len(paths) != 1:
-        raise ValueError(f"split {split!r} evaluates one checkpoint, found {len(paths)}; use split='kfold'")
+        what = "the folder holds" if isinstance(checkpoint, (str, Path)) else "found"
+        raise ValueError(
+            f"{'the recorded split' if split is None else f'split {split!r}'} scores one "
+            f"checkpoint, but {what} {len(paths)}; use split='kfold' (--split kfold) for "
+            "one checkpoint per fold"
+        )
     if object_ids is None:  # the object table the run was trained with, if it is still there
         from fvitgrasp.models.checkpoint_io import read_sidecar
 
