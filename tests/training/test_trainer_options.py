@@ -72,6 +72,12 @@ def test_warmup_cosine_schedule():
         (dict(split="kfold"), "split"),
         (dict(fold=5), "fold"),
         (dict(epochs=-1, max_steps=-1), "epochs"),
+        (dict(val_every=0), "val_every"),
+        (dict(num_workers=-1), "num_workers"),
+        (dict(warmup_steps=-5), "warmup_steps"),
+        (dict(weight_decay=-0.1), "weight_decay"),
+        (dict(max_steps=0), "max_steps"),
+        (dict(val_fraction=-0.1), "val_fraction"),
     ],
 )
 def test_bad_config(kw, match):

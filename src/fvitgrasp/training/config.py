@@ -98,6 +98,13 @@ class TrainConfig:
             (self.batch_size > 0, f"batch_size must be positive, found {self.batch_size}"),
             (self.lr > 0, f"lr must be positive, found {self.lr}"),
             (self.epochs > 0 or self.max_steps > 0, "give epochs > 0 or max_steps > 0"),
+            (self.max_steps == -1 or self.max_steps > 0,
+             f"max_steps must be -1 (no limit) or positive, found {self.max_steps}"),
+            (self.weight_decay >= 0, f"weight_decay must be >= 0, found {self.weight_decay}"),
+            (self.warmup_steps >= 0, f"warmup_steps must be >= 0, found {self.warmup_steps}"),
+            (self.val_every >= 1, f"val_every must be >= 1 (epochs), found {self.val_every}"),
+            (self.num_workers >= 0, f"num_workers must be >= 0, found {self.num_workers}"),
+            (self.num_nodes >= 1, f"num_nodes must be >= 1, found {self.num_nodes}"),
             (self.checkpoint_every > 0,
              f"checkpoint_every must be positive, found {self.checkpoint_every}"),
         ]
