@@ -39,11 +39,14 @@ def test_fast_fp32_matches_faithful_litv2():
     assert (out - ref).abs().max() <= 1e-4
 
 
-def test_fast_bf16_deviation_is_small_and_dtm_stays_fp32():
+@pytest.mark.parametrize("impl", ["gather", "torchvision"])
+def test_fast_bf16_deviation_is_small_and_offsets_stay_fp32(impl):
     model = _trained_looking(create_model("fvit_grasp_tiny"))
-    fast = optimize_for_inference(model, dtype=torch.bfloat16)
+    fast = optimize_for_inference(model, dtype=torch.bfloat16, deform_impl=impl)
     dtms = [m for m in fast.modules() if isinstance(m, DeformableTokenMerging)]
-    assert dtms and all(m.dconv.weight.dtype == torch.float32 for m in dtms)
+    assert dtms and all(m.dconv.conv_offset.weight.dtype == torch.float32 for m in dtms)
+    merge_dtype = torch.bfloat16 if impl == "gather" else torch.float32
+    assert all(m.dconv.weight.dtype == merge_dtype for m in dtms)
     assert fast.inner.head.mlp[0].weight.dtype == torch.bfloat16
     x = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():

@@ -215,10 +215,14 @@ def test_gather_deform_conv_equals_torchvision():
     # offsets from fractional to far outside the map, both signs
     offset = torch.randn(2, 8, 4, 6, generator=g) * 3.0
     ref = deform_conv2d(x, offset, weight, bias, stride=2).permute(0, 2, 3, 1)
-    ours = deform_conv2x2s2_gather(x, offset, weight, bias)
+    x_cl = x.permute(0, 2, 3, 1)
+    ours = deform_conv2x2s2_gather(x_cl, offset, weight, bias)
     torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-5)
-    # zero offsets = a plain 2x2 stride-2 conv
-    zero = deform_conv2x2s2_gather(x, torch.zeros_like(offset), weight, bias)
+    # integer offsets (exact corner hits, incl. -1 and the far edge) and zero offsets
+    ints = torch.randint(-3, 4, offset.shape, generator=g).float()
+    ref_i = deform_conv2d(x, ints, weight, bias, stride=2).permute(0, 2, 3, 1)
+    torch.testing.assert_close(deform_conv2x2s2_gather(x_cl, ints, weight, bias), ref_i, atol=1e-5, rtol=1e-5)
+    zero = deform_conv2x2s2_gather(x_cl, torch.zeros_like(offset), weight, bias)
     torch.testing.assert_close(zero, F.conv2d(x, weight, bias, stride=2).permute(0, 2, 3, 1), atol=1e-5, rtol=1e-5)
 
 

@@ -11,6 +11,10 @@ Each backend turns ``(model, dtype, device, example batch)`` into a plain callab
                    as gather + matmul, BatchNorm folded, weights cast once, channels-last.
 ``compile``        ``torch.compile`` (Inductor) of ``fast``, with weight freezing
                    (constant-folded, oneDNN-prepacked weights on CPU).
+``autotune``       as ``compile`` with ``mode="max-autotune-no-cudagraphs"``: Inductor
+                   also tries its own GEMM templates (on CPU: C++ micro-kernels using
+                   AMX / AVX-512 with fused epilogues) and keeps the fastest per matmul.
+                   Slow to compile (minutes on 2 cores).
 ``cudagraphs``     CUDA only: ``torch.compile(mode="reduce-overhead")`` of ``fast`` --
                    Inductor kernels replayed as one CUDA graph per shape.
 ``onnxruntime``    ``fast`` (float32) exported to ONNX (opset 17; ``GridSample`` for the
@@ -34,7 +38,7 @@ from fvitgrasp.models.fast import optimize_for_inference
 
 __all__ = ["BACKENDS", "DTYPES", "BackendUnavailable", "Prepared", "prepare_backend"]
 
-BACKENDS = ("eager", "fast", "compile", "cudagraphs", "onnxruntime")
+BACKENDS = ("eager", "fast", "compile", "autotune", "cudagraphs", "onnxruntime")
 DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
@@ -90,8 +94,9 @@ def prepare_backend(
                     return _m(x)
     elif backend == "fast":
         fn = optimize_for_inference(model, dtype=dtype)
-    elif backend in ("compile", "cudagraphs"):
-        fn = _compiled(model, dtype, device, example, cudagraphs=backend == "cudagraphs")
+    elif backend in ("compile", "autotune", "cudagraphs"):
+        mode = {"compile": None, "autotune": "max-autotune-no-cudagraphs", "cudagraphs": "reduce-overhead"}[backend]
+        fn = _compiled(model, dtype, device, example, mode)
     else:
         fn, note = _onnxruntime(model, device, example, threads)
     with torch.no_grad():
@@ -103,7 +108,7 @@ def prepare_backend(
     return Prepared(fn=fn, setup_s=time.perf_counter() - t0, note=note)
 
 
-def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, example: torch.Tensor, cudagraphs: bool):
+def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, example: torch.Tensor, mode: str | None):
     import torch._inductor.config as inductor_config
 
     import torch._dynamo
@@ -111,7 +116,7 @@ def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, exampl
     # every prepared copy is a new module instance: a new cache entry for the same code
     torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
     fast = optimize_for_inference(model, dtype=dtype)
-    mode = "reduce-overhead" if cudagraphs else None
+    cudagraphs = mode == "reduce-overhead"
     compiled = torch.compile(fast, mode=mode, dynamic=False, fullgraph=False)
     # Inductor compiles lazily, on the first call: run it here under freezing so weights
     # become constants (folded, prepacked for oneDNN on CPU).

@@ -58,7 +58,7 @@ class BenchmarkSpec:
     """What to measure. Defaults are the issue's comparison on this machine's CPU."""
 
     models: Sequence[str] = ("fvit_grasp_s", "resnet50")
-    backends: Sequence[str] = ("eager", "fast", "compile", "onnxruntime")
+    backends: Sequence[str] = ("eager", "fast", "compile", "autotune", "onnxruntime")
     dtypes: Sequence[str] = ("fp32", "bf16")
     batch_sizes: Sequence[int] = (1, 8)
     device: str = "cpu"
@@ -170,7 +170,7 @@ def run_benchmark(spec: BenchmarkSpec, show_progress: bool = True) -> list[dict[
     gen = torch.Generator().manual_seed(spec.seed)
     for batch in spec.batch_sizes:
         x = torch.randn(batch, 3, h, w, generator=gen).to(device)
-        if "compile" in spec.backends or "cudagraphs" in spec.backends:
+        if {"compile", "autotune", "cudagraphs"} & set(spec.backends):
             torch._dynamo.reset()  # drop the previous batch size's compiled graphs
         runners: dict[tuple, Callable] = {}
         info: dict[tuple, dict[str, Any]] = {}

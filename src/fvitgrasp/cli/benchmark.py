@@ -13,7 +13,8 @@ deviation), print a table like the paper's Table II and write the rows as JSON.
 
 Backends: eager (faithful model; bf16/fp16 by autocast), fast (deformable conv as
 gather+matmul, BatchNorm folded, weights cast once), compile (torch.compile of fast,
-frozen weights), cudagraphs (CUDA only), onnxruntime (fp32). Combinations that cannot
+frozen weights), autotune (compile with max-autotune GEMM templates; minutes to
+compile), cudagraphs (CUDA only), onnxruntime (fp32). Combinations that cannot
 run here (fp16 on CPU, CUDA graphs without CUDA, ...) are listed as skipped.
 GFLOPs are GMACs at batch 1 (the paper's convention). Random weights unless
 --checkpoint (timings do not depend on the weights; the bf16 metric check does).
@@ -42,7 +43,8 @@ def register(subparsers) -> None:
     p.add_argument("--models", type=_csv(str), default=None,
                    help="comma-separated registered models (default: fvit_grasp_s,resnet50; --quick: fvit_grasp_tiny)")
     p.add_argument("--backends", type=_csv(str), default=None,
-                   help="comma-separated backends (default: eager,fast,compile,onnxruntime; on CUDA also cudagraphs; --quick: eager,fast)")
+                   help="comma-separated backends of eager,fast,compile,autotune,cudagraphs,onnxruntime "
+                        "(default: all but cudagraphs; on CUDA all; --quick: eager,fast)")
     p.add_argument("--dtypes", type=_csv(str), default=None,
                    help="comma-separated dtypes fp32,bf16,fp16 (default: fp32,bf16; on CUDA also fp16)")
     p.add_argument("--batch-sizes", type=_csv(int), default=None, help="comma-separated batch sizes (default: 1,8)")
@@ -78,7 +80,7 @@ def handle(args: argparse.Namespace) -> int:
         img = tuple(args.img_size)
     else:
         raise ValueError(f"--img-size takes one or two numbers, got {args.img_size}")
-    default_backends = ["eager", "fast"] if quick else ["eager", "fast", "compile", "onnxruntime"] + (["cudagraphs"] if cuda else [])
+    default_backends = ["eager", "fast"] if quick else ["eager", "fast", "compile", "autotune", "onnxruntime"] + (["cudagraphs"] if cuda else [])
     spec = BenchmarkSpec(
         models=args.models or (["fvit_grasp_tiny"] if quick else ["fvit_grasp_s", "resnet50"]),
         backends=args.backends or default_backends,

@@ -12,9 +12,10 @@ within 1e-4 by tests):
 - **BatchNorm folded** into the preceding (deformable) conv: ``W' = W * g / sqrt(v + eps)``,
   ``b' = (b - m) * g / sqrt(v + eps) + beta``; for ResNet-50 every conv-BN pair.
 - **Reduced precision** (``dtype=torch.bfloat16`` / ``float16``): weights cast once
-  (no per-call autocast casts); LITv2's token-merging modules stay float32 (sample
-  positions need the precision; torchvision has no bf16 CPU kernel) and convert their
-  input and output.
+  (no per-call autocast casts). In LITv2's token merging the offset conv, the sample
+  positions and the bilinear weights stay float32 (a bf16 position would be off by up
+  to a quarter pixel); the gathered values and the merging matmul use ``dtype``. With
+  ``deform_impl="torchvision"`` (no bf16 CPU kernel) the whole merging stays float32.
 - **channels-last** memory format for ResNet-50 (oneDNN's preferred conv layout; LITv2
   already runs channels-last internally).
 """
@@ -94,7 +95,10 @@ def optimize_for_inference(
     if dtype != torch.float32:
         fast.to(dtype)
         for dtm in dtms:
-            dtm.float()
+            if deform_impl == "gather":  # offsets + positions float32, gather/matmul in dtype
+                dtm.dconv.conv_offset.float()
+            else:  # torchvision's kernel: float32 throughout
+                dtm.float()
     if channels_last and not dtms:
         fast.to(memory_format=torch.channels_last)
     fast.requires_grad_(False)

@@ -295,41 +295,54 @@ def deform_conv2x2s2_gather(
     """Exact 2x2 / stride-2 / padding-0 deformable conv as bilinear gather + one matmul.
 
     Same result as ``torchvision.ops.deform_conv2d(x, offset, weight, bias, stride=2)``
-    (one offset group, no mask), computed differently: the four kernel taps of output
-    pixel (i, j) sample ``x`` at ``(2i + a + dy_k, 2j + b + dx_k)`` (tap ``k = 2a + b``,
-    offset channels ``2k`` = dy, ``2k+1`` = dx), bilinearly with zeros outside the map --
-    exactly ``grid_sample(align_corners=True, padding_mode="zeros")`` -- and the taps are
-    contracted with the weight in one ``(B*Ho*Wo, 4C) x (4C, O)`` matmul.
+    (one offset group, no mask), computed differently: kernel tap ``k = 2a + b`` of
+    output pixel (i, j) samples ``x`` at ``(2i + a + dy_k, 2j + b + dx_k)`` (offset
+    channels ``2k`` = dy, ``2k+1`` = dx) bilinearly, each of the four neighbours
+    contributing only if inside the map (torchvision's rule, zeros outside). The
+    ``B*Ho*Wo*4`` samples are rows gathered from the channels-last map, so the taps land
+    side by side and are contracted with the weight in one ``(4C -> O)`` matmul.
+    Sample positions and bilinear weights are computed in ``offset``'s dtype (float32 in
+    every fast path: a bf16 position on a 56-pixel map would be off by up to 0.25 px);
+    the gathered values and the matmul use ``x``'s dtype.
 
     Args:
-        x: ``(B, C, H, W)`` input, H and W even.
-        offset: ``(B, 8, H/2, W/2)``.
+        x: ``(B, H, W, C)`` channels-last input, H and W even.
+        offset: ``(B, 8, H/2, W/2)`` from the offset conv.
         weight: ``(O, C, 2, 2)``; bias ``(O,)`` or None.
 
     Returns:
-        ``(B, H/2, W/2, O)`` -- channels last, ready to be tokens.
+        ``(B, H/2, W/2, O)``.
     """
-    B, C, H, W = x.shape
+    B, H, W, C = x.shape
     Ho, Wo = H // 2, W // 2
-    dtype = offset.dtype
-    ys = torch.arange(Ho, device=x.device, dtype=dtype) * 2
-    xs = torch.arange(Wo, device=x.device, dtype=dtype) * 2
-    tap = torch.tensor([0.0, 1.0], device=x.device, dtype=dtype)
-    # base sample positions per tap (a, b): (2, 2, Ho, Wo)
-    base_y = (ys.view(1, 1, Ho, 1) + tap.view(2, 1, 1, 1)).expand(2, 2, Ho, Wo)
-    base_x = (xs.view(1, 1, 1, Wo) + tap.view(1, 2, 1, 1)).expand(2, 2, Ho, Wo)
-    off = offset.reshape(B, 2, 2, 2, Ho, Wo)  # B, a, b, (dy|dx), Ho, Wo
-    py = base_y.unsqueeze(0) + off[:, :, :, 0]  # B, 2, 2, Ho, Wo
-    px = base_x.unsqueeze(0) + off[:, :, :, 1]
-    # pixel -> [-1, 1] with align_corners=True (pixel centres at the ends).
-    gy = py * (2.0 / max(H - 1, 1)) - 1.0
-    gx = px * (2.0 / max(W - 1, 1)) - 1.0
-    # grid (B, Ho, Wo*4, 2) ordered (i, j, a, b) -> samples (B, C, Ho, Wo*4)
-    grid = torch.stack((gx, gy), dim=-1).permute(0, 3, 4, 1, 2, 5).reshape(B, Ho, Wo * 4, 2)
-    samples = F.grid_sample(x, grid.to(x.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
-    # (B, C, Ho, Wo, 4) -> (B, Ho, Wo, C*4) matching weight (O, C, 2, 2) flattened.
-    cols = samples.reshape(B, C, Ho, Wo, 4).permute(0, 2, 3, 1, 4).reshape(B, Ho, Wo, C * 4)
-    return F.linear(cols, weight.reshape(weight.shape[0], C * 4), bias)
+    pdt = offset.dtype
+    off = offset.reshape(B, 4, 2, Ho, Wo).permute(0, 3, 4, 1, 2)  # B, Ho, Wo, tap, (dy|dx)
+    tap_y = torch.tensor([0.0, 0.0, 1.0, 1.0], device=x.device, dtype=pdt)
+    tap_x = torch.tensor([0.0, 1.0, 0.0, 1.0], device=x.device, dtype=pdt)
+    base_y = torch.arange(Ho, device=x.device, dtype=pdt).mul(2).view(Ho, 1, 1) + tap_y
+    base_x = torch.arange(Wo, device=x.device, dtype=pdt).mul(2).view(1, Wo, 1) + tap_x
+    py = base_y + off[..., 0]  # B, Ho, Wo, 4
+    px = base_x + off[..., 1]
+    y0f, x0f = torch.floor(py), torch.floor(px)
+    ly, lx = py - y0f, px - x0f
+    y0, x0 = y0f.long(), x0f.long()
+    flat = x.reshape(B, H * W, C)
+    out = None
+    for dy, dx, wgt in (
+        (0, 0, (1 - ly) * (1 - lx)),
+        (0, 1, (1 - ly) * lx),
+        (1, 0, ly * (1 - lx)),
+        (1, 1, ly * lx),
+    ):
+        yy, xx = y0 + dy, x0 + dx
+        inside = (yy >= 0) & (yy < H) & (xx >= 0) & (xx < W)
+        idx = (yy.clamp(0, H - 1) * W + xx.clamp(0, W - 1)).reshape(B, Ho * Wo * 4, 1)
+        rows = torch.gather(flat, 1, idx.expand(B, Ho * Wo * 4, C))
+        term = rows * (wgt * inside).reshape(B, Ho * Wo * 4, 1).to(x.dtype)
+        out = term if out is None else out + term
+    cols = out.reshape(B, Ho, Wo, 4 * C)  # (tap, channel) order
+    w2 = weight.reshape(weight.shape[0], C, 4).transpose(1, 2).reshape(weight.shape[0], 4 * C)
+    return F.linear(cols, w2, bias)
 
 
 class DeformConv2dPack(nn.Module):
@@ -362,10 +375,17 @@ class DeformConv2dPack(nn.Module):
         nn.init.zeros_(self.conv_offset.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, C, H, W)`` -> ``(B, H/2, W/2, O)`` (channels last)."""
-        offset = self.conv_offset(x)
+        """``(B, H, W, C)`` (channels last) -> ``(B, H/2, W/2, O)``.
+
+        The offset conv runs in its own weights' dtype, the rest in ``self.weight``'s
+        (both float32 unless :mod:`fvitgrasp.models.fast` cast the sampling to bf16).
+        """
+        nchw = x.permute(0, 3, 1, 2)
+        offset = self.conv_offset(nchw.to(self.conv_offset.weight.dtype))
         if self.impl == "gather":
-            return deform_conv2x2s2_gather(x, offset, self.weight, self.bias)
+            return deform_conv2x2s2_gather(x.to(self.weight.dtype), offset, self.weight, self.bias)
+        x = nchw.to(self.weight.dtype)
+        offset = offset.to(self.weight.dtype)
         out = deform_conv2d(
             x.contiguous(), offset.contiguous(), self.weight, self.bias,
             stride=self.stride, padding=self.padding,
@@ -392,12 +412,11 @@ class DeformableTokenMerging(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, H, W, C)`` -> ``(B, H/2, W/2, 2C)``, in the dtype of the input."""
         in_dtype = x.dtype
-        x = x.permute(0, 3, 1, 2)
         with torch.autocast(device_type=x.device.type, enabled=False):
-            # offsets and sampling run in the dtype of this module's weights -- float32,
-            # also inside bf16 autocast or a bf16 model made by models.fast (see the
-            # module docstring) -- and the result goes back to the input's dtype.
-            x = self.dconv(x.to(self.dconv.weight.dtype))
+            # Outside autocast: the offset conv and sample positions run in float32
+            # (also in a bf16 model made by models.fast, which keeps conv_offset
+            # float32), see the module docstring; the result returns in the input dtype.
+            x = self.dconv(x)
             x = self.act_layer(self._norm(x))
         return x.to(in_dtype)
 
@@ -406,7 +425,7 @@ class DeformableTokenMerging(nn.Module):
         bn = self.norm_layer
         if isinstance(bn, nn.Identity):  # folded into dconv (see models.fast)
             return x
-        return bn(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
+        return bn(x.permute(0, 3, 1, 2).to(bn.weight.dtype)).permute(0, 2, 3, 1)
 
 
 class LITLayer(nn.Module):
