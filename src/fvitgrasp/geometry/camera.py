@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 __all__ = [
     "CameraIntrinsics",
@@ -186,18 +187,6 @@ def invert_pose(X_AB: np.ndarray) -> np.ndarray:
     return X_BA
 
 
-def _points_in_polygon_2d(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """Even-odd (crossing number) test of points (N, 2) against a simple polygon (M, 2)."""
-    x, y = xy[:, 0][:, None], xy[:, 1][:, None]
-    x0, y0 = polygon[:, 0][None, :], polygon[:, 1][None, :]
-    x1, y1 = np.roll(polygon[:, 0], -1)[None, :], np.roll(polygon[:, 1], -1)[None, :]
-    straddles = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    crossings = straddles & (x < x_cross)
-    return (np.count_nonzero(crossings, axis=1) % 2) == 1
-
-
 def points_in_image_polygon(
     p_W: np.ndarray, polygon_uv: np.ndarray, intrinsics: CameraIntrinsics, X_WC: np.ndarray
 ) -> np.ndarray:
@@ -213,7 +202,8 @@ def points_in_image_polygon(
     uv = project(transform_points(invert_pose(X_WC), p_W), intrinsics)
     inside = np.zeros(len(p_W), dtype=bool)
     ok = np.isfinite(uv).all(axis=1)
-    inside[ok] = _points_in_polygon_2d(uv[ok], polygon)
+    # shapely's vectorised point-in-polygon (points on the boundary count as inside)
+    inside[ok] = shapely.intersects_xy(shapely.Polygon(polygon), uv[ok, 0], uv[ok, 1])
     return inside
 
 
