@@ -32,11 +32,17 @@ from typing import Any, Sequence
 import numpy as np
 
 from fvitgrasp.atomic import write_json_atomic
-from fvitgrasp.geometry.metric import angle_difference, grasp_success, iou_matrix
+from fvitgrasp.geometry.metric import (
+    DEFAULT_ANGLE_DEG,
+    DEFAULT_IOU,
+    angle_difference,
+    grasp_success,
+    iou_matrix,
+)
 
 SPLITS = ("image", "object", "kfold", "all", "train")
-IOU_THRESHOLD = 0.25
-ANGLE_THRESHOLD_DEG = 30.0
+IOU_THRESHOLD = DEFAULT_IOU  # the metric's own defaults, defined once in geometry.metric
+ANGLE_THRESHOLD_DEG = DEFAULT_ANGLE_DEG
 
 
 def score_scene(pred, positives) -> dict[str, Any]:
