@@ -23,23 +23,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=handle)
 
 
-def load_rgb(path) -> "np.ndarray":  # noqa: F821
-    """An image file as (H, W, 3) uint8 RGB (grey / RGBA / palette images are converted)."""
-    from pathlib import Path
-
-    import numpy as np
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"image {path} does not exist")
-    try:
-        with Image.open(path) as img:
-            return np.asarray(img.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise ValueError(f"{path}: not a readable image ({exc})") from None
-
-
 def handle(args: argparse.Namespace) -> int:
     import json
     import math
@@ -49,9 +32,10 @@ def handle(args: argparse.Namespace) -> int:
 
     from fvitgrasp.atomic import atomic_output
     from fvitgrasp.data.draw import draw_rects
+    from fvitgrasp.data.images import read_rgb
     from fvitgrasp.inference import GraspDetector
 
-    rgb = load_rgb(args.image)
+    rgb = read_rgb(args.image)
     detector = GraspDetector.from_checkpoint(args.checkpoint, device=args.device)
     rect = detector.predict(rgb)
     cx, cy, theta, w, h = (float(v) for v in rect.array[0])

@@ -139,15 +139,12 @@ class CornellScene:
 
     def load_rgb(self) -> np.ndarray:
         """The RGB image, ``(H, W, 3)`` uint8 (any Pillow mode is converted to RGB)."""
-        from PIL import Image, UnidentifiedImageError
+        from fvitgrasp.data.images import ImageReadError, read_rgb
 
         try:
-            with Image.open(self.rgb_path) as image:
-                return np.asarray(image.convert("RGB"), dtype=np.uint8).copy()
-        except FileNotFoundError:
-            raise FileNotFoundError(f"{self.rgb_path}: image file not found") from None
-        except (UnidentifiedImageError, OSError, ValueError) as exc:
-            raise CornellFormatError(f"{self.rgb_path}: cannot read image ({exc})") from None
+            return read_rgb(self.rgb_path)
+        except ImageReadError as exc:
+            raise CornellFormatError(str(exc)) from None
 
     def load_depth(self) -> np.ndarray | None:
         """The depth image ``(H, W)`` float32 in metres, or ``None`` when the scene has none."""

@@ -1,0 +1,36 @@
+"""Reading image files as the arrays the rest of the package takes.
+
+One reader for every RGB file a user hands over (a Cornell scene, an image to ``predict``):
+any Pillow mode (grey, RGBA, palette) becomes ``(H, W, 3)`` uint8 RGB, and a missing or
+unreadable file is an error naming it, not a Pillow traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["ImageReadError", "read_rgb"]
+
+
+class ImageReadError(ValueError):
+    """A file that exists but is not an image Pillow can decode (the message names it)."""
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """The image at ``path`` as ``(H, W, 3)`` uint8 RGB.
+
+    Raises ``FileNotFoundError`` for a missing file and :class:`ImageReadError` (a
+    ``ValueError``) for one that cannot be decoded, both naming the path.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: image file not found")
+    try:
+        with Image.open(path) as image:
+            return np.asarray(image.convert("RGB"), dtype=np.uint8).copy()
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise ImageReadError(f"{path}: cannot read image (not a readable image file: {exc})") from None
