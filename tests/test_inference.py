@@ -55,6 +55,17 @@ def test_prediction_is_mapped_back_to_image_pixels(head):
     assert pred.allclose(expected, atol=1e-3), pred
 
 
+@pytest.mark.parametrize("head", ["rect", "rect_cossin", "polygon"])
+def test_off_centre_prediction_is_mapped_back_by_the_inverse_crop(head):
+    # input pixel (10, 50) is 21.5 px left of / 18.5 px below the input centre (31.5, 31.5);
+    # one input pixel is 240 / 64 = 3.75 scene pixels, so the scene centre (319.5, 239.5)
+    # moves by (-80.625, +69.375)
+    rect_input = GraspRects([10.0, 50.0, -1.2, 12.0, 6.0])
+    pred = _constant_detector(rect_input, head).predict(np.zeros((480, 640, 3), np.uint8))
+    expected = GraspRects([319.5 - 80.625, 239.5 + 69.375, -1.2, 45.0, 22.5])
+    assert pred.allclose(expected, atol=1e-3), pred
+
+
 def test_crop_is_clipped_to_small_images_and_batches_mix_sizes():
     rect_input = GraspRects([31.5, 31.5, -1.0, 32.0, 16.0])
     det = _constant_detector(rect_input, "rect_cossin", crop_size=240)

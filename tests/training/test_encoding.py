@@ -97,8 +97,13 @@ def test_images_to_tensor():
 def test_input_affine_is_centre_crop_and_clips_to_short_side():
     A = input_affine((640, 480), 224, 360)
     # the scene centre goes to the input centre; 360 px of scene become 224 px
+    # (pixel centres at integers: a half-pixel slip here would move every prediction)
     centre = A @ np.array([319.5, 239.5, 1.0])
-    np.testing.assert_allclose(centre[:2], [111.5, 111.5], atol=1.0)
-    assert A[0, 0] == pytest.approx(224 / 360, rel=1e-3)
+    np.testing.assert_allclose(centre[:2], [111.5, 111.5], atol=1e-9)
+    assert A[0, 0] == pytest.approx(224 / 360, rel=1e-12)
+    # the crop window's outer edges, x in [139.5, 499.5], land on the input's, [-0.5, 223.5]
+    edges = A @ np.array([[139.5, 59.5, 1.0], [499.5, 419.5, 1.0]]).T
+    np.testing.assert_allclose(edges[:2].T, [[-0.5, -0.5], [223.5, 223.5]], atol=1e-9)
     small = input_affine((300, 200), 224, 360)  # crop clipped to 200 px
-    assert small[0, 0] == pytest.approx(224 / 200, rel=1e-3)
+    assert small[0, 0] == pytest.approx(224 / 200, rel=1e-12)
+    np.testing.assert_allclose(small @ np.array([149.5, 99.5, 1.0]), [111.5, 111.5, 1.0], atol=1e-9)
