@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from fvitgrasp.data.augment import apply_affine, random_affine
+from fvitgrasp.data.augment import apply_affine, random_affine, warp_image
 from fvitgrasp.data.cornell import CornellDataset
 from fvitgrasp.data.splits import kfold_splits
 from fvitgrasp.geometry.rects import GraspRects
@@ -182,9 +182,10 @@ class GraspTrainingSet(Dataset):
                     zoom_range=tuple(self.augment.zoom_range),
                     crop_size=(side, side),
                 )
-                image, rect = apply_affine(rgb, positives[[k]], A, self.geometry.out_size)
-                if len(rect):  # the grasp centre stayed inside the input
-                    return image, rect
+                # test the (cheap) rectangle before warping the image: a redraw costs no warp
+                rect = positives[[k]].transformed(A)
+                if rect.frame_mask(self.geometry.out_size, "center")[0]:  # centre stayed inside
+                    return warp_image(rgb, A, self.geometry.out_size), rect
         # no augmentation, or a grasp near the crop's edge that every jitter pushed out:
         # the plain centre crop, keeping the target even if its centre lies outside
         A = self.geometry.affine((width, height))
