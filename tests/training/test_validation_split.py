@@ -60,6 +60,11 @@ def test_run_records_disjoint_validation_and_test_scenes(cornell_sample_dir, tmp
     assert meta["selection"] == "validation" and len(split["val_scene_ids"]) == 2
     assert not set(split["val_scene_ids"]) & set(split["test_scene_ids"])
     assert result.best_val_accuracy is not None  # validation ran, on the validation part
+    from fvitgrasp.evaluation.evaluate import evaluate
+
+    fitted = evaluate(result.last_path, cornell_sample_dir, split="train", progress=False)
+    assert fitted["n_images"] == 6  # 10 scenes - 2 test - 2 validation
+    assert not {r["scene_id"] for r in fitted["images"]} & set(split["val_scene_ids"])
 
 
 def test_evaluate_warns_about_test_fold_selection(cornell_sample_dir, tmp_path):

@@ -20,7 +20,8 @@ Splits:
   report's ``accuracy`` is the mean over folds (with their standard deviation).
 - ``"all"``: every scene (e.g. a synthetic dataset no model was trained on).
 - ``"train"``: the scenes the checkpoint was *trained* on (the complement of its recorded
-  held-out fold), un-augmented: a fit diagnostic, not a result to report.
+  held-out fold, less its recorded validation scenes), un-augmented: a fit diagnostic,
+  not a result to report.
 """
 
 from __future__ import annotations
@@ -221,8 +222,10 @@ def evaluate(
                     raise ValueError(f"kfold: two checkpoints for fold {fold_id} (second: {path})")
                 seen_folds.add(fold_id)
             train_idx, indices = split_indices(dataset, mode, fold_id, n_folds, seed)
-            if split == "train":
-                indices = train_idx
+            if split == "train":  # the scenes it fitted: not the test fold, not the validation part
+                held_out = set((meta.get("split") or {}).get("val_scene_ids") or ())
+                indices = np.asarray([i for i in train_idx if dataset[int(i)].scene_id not in held_out],
+                                     dtype=np.int64)
             if resolved_split is None:
                 resolved_split = mode
         results = _evaluate_one(detector, dataset, indices, batch_size, progress,
