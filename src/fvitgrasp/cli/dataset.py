@@ -19,7 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "dataset",
         help="look at a grasp dataset in the Cornell layout (draw a scene, count rectangles)",
         description="Inspect a dataset in the Cornell layout: numbered folders 01..10 or one "
-        "flat folder of pcdXXXXr.png / pcdXXXXcpos.txt / pcdXXXXcneg.txt files.",
+        "flat folder of pcdXXXXr.png / pcdXXXXcpos.txt / pcdXXXXcneg.txt files. "
+        "Examples: fvitgrasp dataset stats ROOT; fvitgrasp dataset show ROOT --index 3 --out x.png",
     )
     actions = parser.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
 

@@ -13,10 +13,14 @@ green, prediction red) of successes and failures.
 
 --split image|object scores the held-out test fold (by default the fold recorded in the
 checkpoint; training never saw it, and picked best.safetensors on a validation part of
-its training folds); --split kfold takes one checkpoint per fold (several paths, or a folder of
-fold*/best.safetensors from `fvitgrasp train --fold all`) and reports the mean over folds;
---split all scores every scene; --split train the scenes the checkpoint trained on (a
-fit diagnostic).
+its training folds). --split kfold takes one checkpoint per fold (several paths, or a
+folder of fold*/best.safetensors from `fvitgrasp train --fold all`) and reports the mean
+over folds. --split all scores every scene; --split train the scenes the checkpoint
+fitted (a fit diagnostic, not a result).
+
+examples:
+  fvitgrasp evaluate runs/s/best.safetensors --dataset /data/cornell --out report.json --figures fig/
+  fvitgrasp evaluate runs/s5 --dataset /data/cornell --split kfold --out kfold.json
 """
 
 

@@ -11,7 +11,8 @@ def register(subparsers) -> None:
         help="predict the grasp rectangle of one RGB image",
         description="Run a trained checkpoint on one RGB image (PNG / JPEG): prints the "
         "rectangle (cx, cy, theta in degrees, w, h, in the image's pixels) and, with --out, "
-        "writes the image with the rectangle drawn in red (closing edges darker).",
+        "writes the image with the rectangle drawn in red (closing edges darker). "
+        "Example: fvitgrasp predict runs/s/best.safetensors scene.png --out scene_grasp.png",
     )
     p.add_argument("checkpoint", metavar="CHECKPOINT", help="a .safetensors checkpoint written by train")
     p.add_argument("image", metavar="IMAGE", help="RGB image file")

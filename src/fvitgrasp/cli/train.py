@@ -14,10 +14,15 @@ augmentation, validation with the rectangle metric on un-augmented centre crops 
 validation part carved out of the training folds (--val-fraction); the held-out test fold
 is never seen, not even to pick the best checkpoint.
 
-Writes OUT/best.safetensors (best validation accuracy) and OUT/last.safetensors
-(+ .json config), Lightning state in
-OUT/lightning/ for --resume, and CSV logs in OUT/logs/. With --fold all, every fold is
-trained into OUT/fold<K>/ (what `fvitgrasp evaluate OUT --split kfold` reads).
+Writes OUT/best.safetensors (best validation accuracy) and OUT/last.safetensors (each with
+a .json config), Lightning state in OUT/lightning/ for --resume, and CSV logs in OUT/logs/.
+With --fold all, every fold is trained into OUT/fold<K>/ (what `fvitgrasp evaluate OUT
+--split kfold` reads).
+
+examples:
+  fvitgrasp train --dataset /data/cornell --out runs/s --pretrained litv2_s.pth --precision mixed
+  fvitgrasp train --dataset /data/cornell --out runs/s5 --fold all      # 5-fold cross-validation
+  fvitgrasp train --dataset ROOT --out /tmp/smoke --model fvit_grasp_tiny --img-size 64 --max-steps 2
 """
 
 
@@ -44,7 +49,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for checkpoints and logs")
     g = p.add_argument_group("model")
     g.add_argument("--model", default=defaults.model,
-                   help=f"registered model name (default: {defaults.model}; see models.registry)")
+                   help="registered model name: fvit_grasp_s / _m / _b (LITv2-S/M/B), fvit_grasp_tiny "
+                   "(tests), resnet50 (baseline with the same head); an unknown name lists the "
+                   f"registered ones (default: {defaults.model})")
     g.add_argument("--head", choices=HEAD_TYPES, default=defaults.head,
                    help="head / target encoding: rect (x, y, theta, w, h), rect_cossin "
                    f"(cos 2theta, sin 2theta), polygon (4 corners) (default: {defaults.head})")
