@@ -180,7 +180,10 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # sampler's width is then that face's thickness (millimetres) and its antipodality is
     # trivially high although nothing is known about the other jaw's contact. Such
     # one-sided candidates are dropped: every object here is thicker than ``min_width``.
-    feasible = (grasps.top_down >= s.min_top_down) & (grasps.width >= s.min_width)
+    # The extent is taken over the whole closing region (the fingers' full length), so a
+    # top face seen between the fingers counts even when the pads reach below it.
+    extent = closing_extent(grasps.X_WG, p_W, gripper)
+    feasible = (grasps.top_down >= s.min_top_down) & (extent >= s.min_width)
     clearance = np.full(K, -np.inf)
     idx = np.flatnonzero(feasible)
     if len(idx):
@@ -203,6 +206,19 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
                   f"hold only one visible face "
                   f"({grasps.summary()})")
     return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
+
+
+def closing_extent(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
+    """(K,) extent along the closing axis x_G of the cloud points inside each candidate's
+    closing region (between the open fingers, over their whole length); 0 when empty."""
+    lo, hi = gripper.closing_region()
+    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
+    P = np.einsum("nj,kji->kni", p_W, R) - np.einsum("kj,kji->ki", t, R)[:, None, :]
+    inside = np.all((P >= lo) & (P <= hi), axis=2)
+    x = P[..., 0]
+    xmax = np.where(inside, x, -np.inf).max(axis=1)
+    xmin = np.where(inside, x, np.inf).min(axis=1)
+    return np.where(inside.any(axis=1), xmax - xmin, 0.0)
 
 
 def lever_arm(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
