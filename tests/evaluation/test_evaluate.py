@@ -135,3 +135,19 @@ def test_bad_batch_size_and_folder_without_kfold_are_clear(cornell_sample_dir, t
                       {"mode": "image", "fold": 1, "folds": 5, "seed": 0})
     with pytest.raises(ValueError, match="folder holds 2.*--split kfold"):
         evaluate(tmp_path, cornell_sample_dir, progress=False)
+
+
+def test_a_held_out_fold_that_differs_from_the_recorded_one_is_flagged(sample, cornell_sample_dir, tmp_path):
+    split = {"mode": "object", "fold": 0, "folds": 5, "seed": 0, "dataset_size": len(sample),
+             "object_ids": str(tmp_path / "gone.txt"),
+             "test_scene_ids": [sample[0].scene_id, sample[9].scene_id]}  # not a contiguous block
+    ckpt = oracle_checkpoint(tmp_path / "m.safetensors", sample[0].positives[[0]], split)
+    with pytest.warns(UserWarning):
+        report = evaluate(ckpt, cornell_sample_dir, progress=False)
+    text = " ".join(report["warnings"])
+    assert "gone.txt" in text and "is not there" in text
+    assert "not the one recorded at training" in text and "2 scenes, 2 differ" in text  # {0, 1} vs {0, 9}
+    # the recorded fold reproduced: no warning
+    recorded = {**split, "object_ids": None, "test_scene_ids": [sample[0].scene_id, sample[1].scene_id]}
+    ok = oracle_checkpoint(tmp_path / "ok.safetensors", sample[0].positives[[0]], recorded)
+    assert not evaluate(ok, cornell_sample_dir, progress=False)["warnings"]

@@ -171,6 +171,7 @@ def evaluate(
             f"checkpoint, but {what} {len(paths)}; use split='kfold' (--split kfold) for "
             "one checkpoint per fold"
         )
+    missing_table = None
     if object_ids is None:  # the object table the run was trained with, if it is still there
         from fvitgrasp.models.checkpoint_io import read_sidecar
 
@@ -180,8 +181,15 @@ def evaluate(
             recorded = None  # from_checkpoint below reports a broken checkpoint properly
         if recorded and Path(recorded).is_file():
             object_ids = recorded
+        elif recorded:
+            missing_table = recorded
     dataset = CornellDataset(dataset_root, object_ids_path=object_ids)
     report_warnings: list[str] = []
+    if missing_table is not None:
+        report_warnings.append(
+            f"the object-id table recorded at training, {missing_table}, is not there: object-wise "
+            "folds fall back to contiguous blocks and may differ from training's (pass --object-ids)"
+        )
     fold_reports: list[dict[str, Any]] = []
     all_images: list[dict[str, Any]] = []
     figures: list[str] = []
@@ -222,6 +230,19 @@ def evaluate(
                     raise ValueError(f"kfold: two checkpoints for fold {fold_id} (second: {path})")
                 seen_folds.add(fold_id)
             train_idx, indices = split_indices(dataset, mode, fold_id, n_folds, seed)
+            recorded_test = (meta.get("split") or {}).get("test_scene_ids")
+            as_recorded = mode == recorded_mode and (split == "kfold" or (
+                fold is None and folds is None and split_seed is None))
+            if split != "train" and as_recorded and recorded_test is not None:
+                here = {dataset[int(i)].scene_id for i in indices}
+                if here != set(recorded_test):
+                    report_warnings.append(
+                        f"{path}: the held-out fold recomputed on {dataset_root} "
+                        f"({len(here)} scenes) is not the one recorded at training "
+                        f"({len(recorded_test)} scenes, {len(here ^ set(recorded_test))} differ): "
+                        "another dataset or object-id table, so scored scenes may have been "
+                        "trained on"
+                    )
             if split == "train":  # the scenes it fitted: not the test fold, not the validation part
                 held_out = set((meta.get("split") or {}).get("val_scene_ids") or ())
                 indices = np.asarray([i for i in train_idx if dataset[int(i)].scene_id not in held_out],
