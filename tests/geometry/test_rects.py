@@ -195,6 +195,8 @@ def test_array_is_a_read_only_copy():
         (np.zeros((2, 5, 1)), "(N, 5)"),
         ([[1, 2, np.nan, 3, 4]], "NaN"),
         ([[1, 2, 0, -3, 4]], "w=-3.0"),
+        ([[1, 2, 0, 3, 4], [1, 2]], "array of numbers"),  # ragged rows
+        ("abc", "array of numbers"),
     ],
 )
 def test_bad_arrays_are_clear_errors(bad, words):

@@ -76,7 +76,13 @@ class GraspRects:
     __slots__ = ("_array",)
 
     def __init__(self, array: np.ndarray | Sequence[float] | Sequence[Sequence[float]]):
-        arr = np.array(array, dtype=np.float64, copy=True)
+        try:
+            arr = np.array(array, dtype=np.float64, copy=True)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"GraspRects expects an (N, 5) array of numbers (cx, cy, theta, w, h), found "
+                f"{type(array).__name__} that is not one ({exc})"
+            ) from None
         if arr.ndim == 1 and arr.shape == (5,):
             arr = arr[None, :]
         if arr.ndim == 1 and arr.shape == (0,):
