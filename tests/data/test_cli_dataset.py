@@ -89,3 +89,15 @@ def test_help_lists_the_actions(capsys):
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert "show" in out and "stats" in out
+
+
+def test_show_format_follows_the_extension(cornell_sample_dir, tmp_path, capsys):
+    from PIL import Image
+
+    from fvitgrasp.cli.main import main
+
+    assert main(["dataset", "show", str(cornell_sample_dir), "--out", str(tmp_path / "x.jpg")]) == 0
+    assert Image.open(tmp_path / "x.jpg").format == "JPEG"
+    assert main(["dataset", "show", str(cornell_sample_dir), "--out", str(tmp_path / "x.xyz")]) == 1
+    assert "cannot write this image format" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.jpg"]  # no temporary left behind

@@ -36,7 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--index", type=int, default=0, help="scene position in id order (default: 0, the first scene)"
     )
     which.add_argument("--scene", metavar="ID", default=None, help="scene id, e.g. pcd0103 (instead of --index)")
-    show.add_argument("--out", required=True, metavar="PNG", help="output image path (written atomically)")
+    show.add_argument("--out", required=True, metavar="PNG",
+                      help="output image path; the format follows the extension, PNG without one "
+                      "(written atomically)")
     show.add_argument(
         "--no-negatives", action="store_true", help="draw only the positive rectangles (default: draw both)"
     )
@@ -95,8 +97,12 @@ def _show(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.exists():
         raise UserError(f"--out {out}: folder {out.parent} does not exist")
-    with atomic_output(out, suffix=".png") as tmp:
-        Image.fromarray(image).save(tmp, format="PNG")
+    # the format follows the extension (x.jpg is a JPEG), PNG when there is none
+    with atomic_output(out, suffix=out.suffix or ".png") as tmp:
+        try:
+            Image.fromarray(image).save(tmp)
+        except (ValueError, KeyError) as exc:  # Pillow: unknown extension
+            raise UserError(f"--out {out}: cannot write this image format ({exc}); use .png") from None
     print(
         f"{scene.scene_id}: {len(scene.positives)} positive, {len(scene.negatives)} negative "
         f"rectangles -> {out}"

@@ -48,6 +48,9 @@ def handle(args: argparse.Namespace) -> int:
         out = Path(args.out)
         drawn = draw_rects(rgb, rect, color=(230, 0, 0), thickness=2)
         with atomic_output(out, suffix=out.suffix or ".png") as tmp:
-            Image.fromarray(drawn).save(tmp)
+            try:
+                Image.fromarray(drawn).save(tmp)
+            except (ValueError, KeyError) as exc:  # Pillow: unknown extension
+                raise ValueError(f"--out {out}: cannot write this image format ({exc}); use .png") from None
         print(f"drawn: {out}")
     return 0
