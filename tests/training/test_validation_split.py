@@ -82,3 +82,23 @@ def test_evaluate_warns_about_test_fold_selection(cornell_sample_dir, tmp_path):
         report = evaluate(old, cornell_sample_dir, progress=False)
     assert any("optimistic" in w for w in report["warnings"])
     assert not evaluate(new, cornell_sample_dir, progress=False)["warnings"]
+
+
+def test_object_table_is_recorded_absolute(cornell_sample_dir, sample, tmp_path, monkeypatch):
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "z.txt").write_text(
+        "".join(f"{sid} obj{k // 2}\n" for k, sid in enumerate(sample.scene_ids)))
+    monkeypatch.chdir(tmp_path / "data")
+    result = train(TrainConfig(
+        dataset=str(cornell_sample_dir), out=str(tmp_path / "run"), model="fvit_grasp_tiny",
+        img_size=64, crop_size=240, batch_size=8, max_steps=1, epochs=-1, num_workers=0,
+        progress_bar=False, split="object", object_ids="z.txt",
+    ))
+    recorded = json.loads((tmp_path / "run" / "last.json").read_text())["metadata"]["split"]
+    assert recorded["object_ids"] == str(tmp_path / "data" / "z.txt")
+    monkeypatch.chdir(tmp_path)  # evaluate from elsewhere still finds the table
+    from fvitgrasp.evaluation.evaluate import evaluate
+
+    report = evaluate(result.last_path, cornell_sample_dir, progress=False)
+    assert not report["warnings"]
+    assert sorted(r["scene_id"] for r in report["images"]) == sorted(recorded["test_scene_ids"])

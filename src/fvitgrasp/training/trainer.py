@@ -174,7 +174,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
             "fold": config.fold,
             "folds": config.folds,
             "seed": config.split_seed,
-            "object_ids": config.object_ids,
+            # absolute, so evaluate finds the table from any working directory
+            "object_ids": str(Path(config.object_ids).resolve()) if config.object_ids else None,
             "dataset_size": len(cornell),
             "test_scene_ids": [cornell[int(i)].scene_id for i in test_idx],
             "val_fraction": config.val_fraction,
