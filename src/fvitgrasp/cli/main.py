@@ -17,6 +17,20 @@ from fvitgrasp import __version__
 SUBCOMMAND_MODULES = ("dataset", "train", "evaluate", "predict", "benchmark", "simulate")
 
 
+EXAMPLES = """\
+examples:
+  fvitgrasp dataset stats CORNELL_ROOT
+  fvitgrasp dataset show CORNELL_ROOT --index 3 --out scene.png
+  fvitgrasp train --dataset CORNELL_ROOT --model fvit_grasp_s --out runs/s
+  fvitgrasp evaluate runs/s/best.safetensors --dataset CORNELL_ROOT --out report.json
+  fvitgrasp predict runs/s/best.safetensors image.png --out prediction.png
+  fvitgrasp benchmark --models fvit_grasp_s,resnet50 --device cpu --batch-sizes 1,8
+  fvitgrasp simulate --object 006_mustard_bottle --seed 3 --out out/episode
+
+'fvitgrasp COMMAND --help' describes each command.
+"""
+
+
 class UserError(Exception):
     """An error the user can act on: printed as one line, no traceback."""
 
@@ -26,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fvitgrasp",
         description="Fast grasp detection from one RGB image (LITv2 / HiLo attention) "
         "and simulated bin picking in Drake.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"fvitgrasp {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
