@@ -33,7 +33,7 @@ class GraspSearchSettings:
     depths: tuple = (0.0, 0.012, 0.025, 0.04)
     seed_max_normal_z: float = 0.9     # seed only where |n_z| < this (see search_grasps)
     max_roll_deg: float = 60.0
-    max_grasps: int = 30
+    max_grasps: int = 100
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # object extent between the pads (m), see search_grasps
