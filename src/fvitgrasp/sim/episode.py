@@ -10,15 +10,15 @@ first. One episode:
 3. antipodal grasps are sampled and checked against the bins (grasp search);
 4. keyframe IK + trajectory for the best candidate that plans (motion planning; the next
    candidate is tried when one fails);
-5. the iiwa and WSG follow the plan in simulation; when the object is back in the source bin
-   afterwards (it slipped out of the gripper), the arm returns home and steps 2-5 repeat, up
-   to ``max_pick_attempts`` picks; success is the object *resting inside the target bin* at
-   the end.
+5. the iiwa and WSG follow the plan in simulation; then the source bin's camera looks again:
+   when it still sees the object (it slipped out of the gripper) the arm returns home and
+   steps 3-5 repeat on that new view, up to ``max_pick_attempts`` picks. Success (judged from
+   the simulator's state, never used for control) is the object *resting inside the target
+   bin* at the end.
 
 Wall times of steps 2-4 are measured as the paper does and summed over the pick attempts;
 ``t_start_to_plan_s`` runs from the start of the station simulation to the first completed
-plan. Failures end the episode with a reason
-in the record; they do not raise.
+plan. Failures end the episode with a reason in the record; they do not raise.
 """
 
 from __future__ import annotations
@@ -225,7 +225,7 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
                 source, target = target, source
             rec.source_bin, rec.target_bin = source, target
         else:
-            obs = perception.observe_bin(station, ctx, source)
+            obs = recheck  # the look that found the object still in the source bin
         rec.t_perception_s += time.perf_counter() - t0
         rec.n_cloud_points = int(len(obs.p_W))
         data["obs"] = obs
@@ -282,9 +282,13 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
         sim.AdvanceTo(plan.t_end + scenario.timings.final_settle_time)
         rec.t_execution_wall_s += time.perf_counter() - t0
         previous_plan = plan
-        X_now = plant.EvalBodyPoseInWorld(plant_ctx, station.handles.object_body).GetAsMatrix4()
-        if not object_in_bin(scenario, source, X_now):
-            break  # placed (finish() checks it is resting in the target) or lost outside
+        # look again with the source bin's camera (the arm is over the target bin now): an
+        # object still seen there slipped out of the gripper and is picked again
+        t0 = time.perf_counter()
+        recheck = perception.observe_bin(station, ctx, source)
+        rec.t_perception_s += time.perf_counter() - t0
+        if len(recheck.p_W) < opts.min_object_points:
+            break  # placed (finish() checks it rests in the target) or lost elsewhere
     if opts.pictures:
         data["after"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
     return finish()
