@@ -43,7 +43,7 @@ import torch._dynamo
 from fvitgrasp.benchmark.backends import BACKENDS, DTYPES, BackendUnavailable, prepare_backend
 from fvitgrasp.benchmark.flops import count_gmacs, count_params
 
-__all__ = ["BenchmarkSpec", "run_benchmark", "format_table", "write_rows", "FP32_TOLERANCE", "ROW_KEYS"]
+__all__ = ["BenchmarkSpec", "run_benchmark", "format_table", "format_markdown", "write_rows", "FP32_TOLERANCE", "ROW_KEYS"]
 
 FP32_TOLERANCE = 1e-4
 ROW_KEYS = (
@@ -292,3 +292,20 @@ def write_rows(rows: list[dict[str, Any]], path: str | Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def format_markdown(rows: list[dict[str, Any]], baseline: str = BASELINE_MODEL) -> str:
+    """The rows as a Markdown table (for docs), with the ``x base`` ratio of :func:`format_table`."""
+    index = {(r["model"], r["backend"], r["dtype"], r["batch"]): r for r in rows}
+    out = [
+        "| method | backend | dtype | batch | params (M) | GFLOPs | ms (median) | ms (p90) | FPS | x ResNet-50 eager fp32 | max abs diff vs eager fp32 |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in sorted(rows, key=lambda r: (r["batch"], r["model"] != baseline, r["model"], BACKENDS.index(r["backend"]) if r["backend"] in BACKENDS else 99, r["dtype"])):
+        base = index.get((baseline, "eager", "fp32", r["batch"]))
+        ratio = f"{base['latency_ms_median'] / r['latency_ms_median']:.2f}" if base else "-"
+        out.append(
+            f"| {r['model']} | {r['backend']} | {r['dtype']} | {r['batch']} | {r['params_m']:.1f} | {r['gflops']:.2f} | "
+            f"{r['latency_ms_median']:.1f} | {r['latency_ms_p90']:.1f} | {r['fps']:.1f} | {ratio} | {r['max_abs_diff']:.1e} |"
+        )
+    return "\n".join(out)
