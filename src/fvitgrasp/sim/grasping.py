@@ -5,8 +5,11 @@ and floor passed to it as world boxes, so it already rejects fingers inside them
 the best candidates again with Drake's own collision geometry: a scratch ``MultibodyPlant``
 holds a free-floating WSG 50 (fingers fully open) and the bins, and
 ``ComputeSignedDistancePairwiseClosestPoints`` on its ``SceneGraph`` gives each candidate's
-clearance at the grasp and at the pre-grasp pose. Candidates that approach from below are
-dropped. The survivors, best first, go to the motion planner, which tries them in order.
+clearance at the grasp and at the pre-grasp pose. Candidates that approach from below or
+hold only one visible face between the fingers are dropped, the rest re-ranked (lever arm
+of gravity about the closing axis, level closing axis, spare opening; see
+:func:`search_grasps`). The survivors, best first, go to the motion planner, which tries them
+in order.
 
 Gripper dimensions come from one :class:`~fvitgrasp.geometry.gripper.GripperSpec`.
 """
@@ -36,7 +39,7 @@ class GraspSearchSettings:
     max_grasps: int = 100
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
-    min_width: float = 0.012           # object extent between the pads (m), see search_grasps
+    min_width: float = 0.012           # cloud extent between the fingers (m), see search_grasps
     top_down_weight: float = 0.5
     com_weight: float = 0.5            # ranking penalty per cm of lever arm to the cloud centroid
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|

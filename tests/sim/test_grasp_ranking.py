@@ -1,0 +1,67 @@
+"""The numpy terms that filter and rank grasp candidates, on a box of known size."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fvitgrasp.geometry.gripper import WSG_50
+from fvitgrasp.sim.grasping import bin_obstacle_boxes, closing_extent, lever_arm
+from fvitgrasp.sim.scenario import Scenario
+
+pytestmark = pytest.mark.sim
+
+
+def _box_cloud(size=(0.06, 0.10, 0.04), centre=(0.5, 0.0, 0.035), step=0.004):
+    """Points on the top face and the four sides of an axis-aligned box."""
+    sx, sy, sz = np.asarray(size) / 2
+    g = np.arange(-1, 1 + 1e-9, step / max(size))
+    pts = []
+    for u in g:
+        for v in g:
+            pts.append([u * sx, v * sy, sz])
+            pts += [[sx, u * sy, v * sz], [-sx, u * sy, v * sz], [u * sx, sy, v * sz], [u * sx, -sy, v * sz]]
+    return np.unique(np.round(np.array(pts), 6), axis=0) + np.asarray(centre)
+
+
+def _top_down(p_pads_W, closing_W=(1.0, 0.0, 0.0)):
+    """X_WG approaching straight down with the pads' middle at ``p_pads_W``."""
+    x = np.asarray(closing_W, float)
+    y = np.array([0.0, 0.0, -1.0])
+    X = np.eye(4)
+    X[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    y_pad = WSG_50.finger_tip_y - WSG_50.contact_length / 2
+    X[:3, 3] = np.asarray(p_pads_W, float) - y_pad * y
+    return X
+
+
+def test_lever_arm_is_the_horizontal_offset_across_the_closing_axis():
+    cloud = _box_cloud()
+    c = cloud.mean(axis=0)
+    through = _top_down([c[0], c[1], 0.05])
+    along = _top_down([c[0] + 0.02, c[1], 0.05])   # shifted along the closing axis: no torque
+    across = _top_down([c[0], c[1] + 0.03, 0.05])  # shifted across it: 3 cm lever arm
+    la = lever_arm(np.stack([through, along, across]), cloud, WSG_50)
+    np.testing.assert_allclose(la, [0.0, 0.0, 0.03], atol=1e-9)
+
+
+def test_closing_extent_sees_the_box_between_the_fingers_only():
+    cloud = _box_cloud()
+    c = cloud.mean(axis=0)
+    straddle = _top_down([c[0], c[1], 0.04])                # fingers either side of the 6 cm width
+    beside = _top_down([c[0], c[1] + 0.2, 0.04])            # nothing between the fingers
+    ext = closing_extent(np.stack([straddle, beside]), cloud, WSG_50)
+    assert ext[0] == pytest.approx(0.06, abs=1e-6)
+    assert ext[1] == 0.0
+
+
+def test_bin_obstacles_enclose_the_interior():
+    spec = Scenario("004_sugar_box", 0).bins[1]  # yawed by -90 degrees
+    boxes = bin_obstacle_boxes(spec)
+    assert boxes.shape == (5, 2, 3)
+    centre = spec.X_WB()[:3, 3]
+    inside = centre + [0.0, 0.0, 0.1]
+    assert not np.any(np.all((inside >= boxes[:, 0]) & (inside <= boxes[:, 1]), axis=1))
+    # the interior is 0.39 (bin x, world y after the yaw) by 0.53 (world x) between the walls
+    floor = boxes[0]
+    np.testing.assert_allclose(floor[1, :2] - floor[0, :2], [0.53 + 0.03, 0.39 + 0.03], atol=1e-9)
