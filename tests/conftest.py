@@ -46,3 +46,17 @@ def drake_models_dir() -> Path:
     path = _require(SHARED_DIR / "drake_models")
     os.environ.setdefault("FVITGRASP_DRAKE_MODELS", str(path))
     return path
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Run torch on one thread for the test: the test machines share two cores between
+    many processes, and oversubscribed intra-op threads make small models tens of times
+    slower. Test modules that train or run models opt in with
+    ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -17,12 +17,7 @@ from fvitgrasp.models.encoding import encode_targets
 from fvitgrasp.models.registry import create_model
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class ConstantModel(nn.Module):

@@ -21,6 +21,8 @@ from fvitgrasp.models.checkpoint_io import save_checkpoint
 from fvitgrasp.models.encoding import encode_targets, input_affine
 from fvitgrasp.models.registry import create_model
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 IMG, CROP = 64, 240
 
 

@@ -18,6 +18,8 @@ from fvitgrasp.models.encoding import (
     output_dim,
 )
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 HEADS = sorted(HEAD_OUTPUT_DIMS)
 
 

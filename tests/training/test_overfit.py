@@ -17,6 +17,8 @@ from fvitgrasp.training.config import AugmentConfig
 from fvitgrasp.training.data import GraspEvaluationSet, GraspTrainingSet, InputGeometry, make_loader
 from fvitgrasp.training.module import GraspLitModule
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 
 class LossRecorder(L.Callback):
     def __init__(self):

@@ -10,6 +10,8 @@ import pytest
 from fvitgrasp.training.config import AugmentConfig, TrainConfig
 from fvitgrasp.training.trainer import find_resume_checkpoint, train
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 
 class StopAt(L.Callback):
     """Raises ``exc`` once the trainer has completed ``step`` optimiser steps."""

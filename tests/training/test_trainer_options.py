@@ -14,6 +14,8 @@ from fvitgrasp.training.data import GraspTrainingSet, InputGeometry, split_indic
 from fvitgrasp.training.module import GraspLitModule, warmup_cosine
 from fvitgrasp.training.trainer import resolve_precision, train
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 
 def test_pretrained_backbone_is_the_official_checkpoint(litv2_reference_dir):
     path = litv2_reference_dir / "litv2_tiny_official.pth"

@@ -13,6 +13,8 @@ from fvitgrasp.training.config import TrainConfig
 from fvitgrasp.training.data import split_indices, validation_split
 from fvitgrasp.training.trainer import train
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 
 @pytest.fixture(scope="module")
 def sample(cornell_sample_dir):
