@@ -39,6 +39,23 @@ def test_fast_fp32_matches_faithful_litv2():
     assert (out - ref).abs().max() <= 1e-4
 
 
+def test_shifted_depthwise_conv_matches_conv():
+    from fvitgrasp.models.litv2 import dwconv3x3_shifted
+
+    g = torch.Generator().manual_seed(6)
+    conv = torch.nn.Conv2d(8, 8, 3, 1, 1, groups=8)
+    x = torch.randn(2, 5, 7, 8, generator=g)  # (B, H, W, C), odd sizes
+    ref = conv(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
+    torch.testing.assert_close(dwconv3x3_shifted(x, conv.weight, conv.bias), ref, atol=1e-5, rtol=1e-5)
+    model = _trained_looking(create_model("fvit_grasp_tiny"))
+    fast = optimize_for_inference(model, dwconv_impl="shifted")
+    x = torch.randn(2, 3, 64, 64, generator=g)
+    with torch.no_grad():
+        assert (fast(x) - model(x)).abs().max() <= 1e-4
+    with pytest.raises(ValueError, match="dwconv_impl"):
+        optimize_for_inference(model, dwconv_impl="fft")
+
+
 @pytest.mark.parametrize("impl", ["gather", "torchvision"])
 def test_fast_bf16_deviation_is_small_and_offsets_stay_fp32(impl):
     model = _trained_looking(create_model("fvit_grasp_tiny"))

@@ -16,6 +16,8 @@ within 1e-4 by tests):
   positions and the bilinear weights stay float32 (a bf16 position would be off by up
   to a quarter pixel); the gathered values and the merging matmul use ``dtype``. With
   ``deform_impl="torchvision"`` (no bf16 CPU kernel) the whole merging stays float32.
+- **Depthwise 3x3 conv as shifted multiply-adds** (``dwconv_impl="shifted"``, for
+  ``torch.compile`` only: it lets Inductor fuse conv + bias + GELU into one pass).
 - **channels-last** memory format for ResNet-50 (oneDNN's preferred conv layout; LITv2
   already runs channels-last internally).
 """
@@ -27,7 +29,7 @@ import copy
 import torch
 from torch import nn
 
-from fvitgrasp.models.litv2 import DeformableTokenMerging, DeformConv2dPack
+from fvitgrasp.models.litv2 import DeformableTokenMerging, DeformConv2dPack, DWConv
 
 __all__ = ["optimize_for_inference", "fold_dtm_batchnorm", "fold_conv_batchnorm"]
 
@@ -73,6 +75,7 @@ def optimize_for_inference(
     deform_impl: str = "gather",
     fold_bn: bool = True,
     channels_last: bool = True,
+    dwconv_impl: str = "conv",
 ) -> nn.Module:
     """A fast eval-mode copy of ``model`` (a GraspModel or a bare LITv2); ``model`` is untouched.
 
@@ -82,7 +85,12 @@ def optimize_for_inference(
     """
     if deform_impl not in ("gather", "torchvision"):
         raise ValueError(f"deform_impl must be 'gather' or 'torchvision', got {deform_impl!r}")
+    if dwconv_impl not in ("conv", "shifted"):
+        raise ValueError(f"dwconv_impl must be 'conv' or 'shifted', got {dwconv_impl!r}")
     fast = copy.deepcopy(model).eval()
+    for m in fast.modules():
+        if isinstance(m, DWConv):
+            m.impl = dwconv_impl
     dtms = [m for m in fast.modules() if isinstance(m, DeformableTokenMerging)]
     for m in fast.modules():
         if isinstance(m, DeformConv2dPack):

@@ -108,16 +108,37 @@ class PatchEmbed(nn.Module):
 
 
 class DWConv(nn.Module):
-    """3x3 depthwise conv on a ``(B, H, W, C)`` map (official name: ``mlp.dwconv.dwconv``)."""
+    """3x3 depthwise conv on a ``(B, H, W, C)`` map (official name: ``mlp.dwconv.dwconv``).
+
+    ``impl="conv"`` (default) calls the conv kernel; ``impl="shifted"`` computes the same
+    sum as nine shifted multiply-adds on the channels-last map -- slower in eager mode,
+    but ``torch.compile`` fuses it with the bias and the following GELU into one pass
+    vectorised over channels (used by the compiled fast paths, see ``models.fast``).
+    """
 
     def __init__(self, dim: int):
         super().__init__()
         self.dwconv = nn.Conv2d(dim, dim, 3, 1, 1, bias=True, groups=dim)
+        self.impl = "conv"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.impl == "shifted":
+            return dwconv3x3_shifted(x, self.dwconv.weight, self.dwconv.bias)
         # permute gives an NCHW view with channels-last strides; the CPU/GPU conv kernels
         # take that layout directly and hand back channels-last, so no copies here.
         return self.dwconv(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
+
+
+def dwconv3x3_shifted(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """Depthwise 3x3, stride 1, zero padding 1 on ``(B, H, W, C)``; ``weight`` ``(C, 1, 3, 3)``."""
+    B, H, W, C = x.shape
+    xp = F.pad(x, (0, 0, 1, 1, 1, 1))
+    w = weight.reshape(C, 9)
+    out = bias
+    for ky in range(3):
+        for kx in range(3):
+            out = out + xp[:, ky : ky + H, kx : kx + W, :] * w[:, 3 * ky + kx]
+    return out
 
 
 class ConvFFN(nn.Module):
