@@ -7,6 +7,16 @@ pictures and Meshcat replay; ``--trials N`` runs N seeded episodes over the obje
 statistics) into ``--out``; trials also write ``summary.png``. ``episodes.json`` is rewritten
 after every episode, and a rerun with the same ``--out`` skips the episodes already there, so
 an interrupted run resumes.
+
+``--method hybrid --detector CKPT`` narrows the antipodal search's seeds to the region a
+trained grasp detector predicts on the source camera's image (``fvitgrasp.sim.hybrid``);
+each record then carries a ``hybrid`` entry (predictions, fallbacks to the whole cloud,
+inference time). ``summary_<method>.json`` is written next to ``summary.json``, so runs of
+both methods into one folder keep one summary each.
+
+``--generate-dataset DIR --n-scenes N`` renders a synthetic grasp dataset in the Cornell
+layout instead of running episodes (``fvitgrasp.sim.synthetic``; labels from the antipodal
+search, resumable), which ``fvitgrasp train --dataset DIR`` reads.
 """
 
 from __future__ import annotations
@@ -33,8 +43,30 @@ def register(subparsers) -> None:
                    help="run N seeded episodes over the objects instead of one (default 0: one episode)")
     p.add_argument("--objects", default=None,
                    help="comma-separated objects for --trials (default: all six)")
-    p.add_argument("--method", default="geometric", choices=["geometric"],
-                   help="grasp method (default geometric: antipodal search on the cloud)")
+    p.add_argument("--method", default="geometric", choices=["geometric", "hybrid"],
+                   help="grasp method (default geometric: antipodal search on the whole cloud; "
+                        "hybrid: seeds only in the region --detector predicts)")
+    p.add_argument("--detector", type=Path, default=None,
+                   help="hybrid: grasp detector checkpoint (.safetensors + .json from fvitgrasp train)")
+    p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
+    p.add_argument("--margin-px", type=float, default=12.0,
+                   help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
+    p.add_argument("--min-region-points", type=int, default=15,
+                   help="hybrid: fewer cloud points in the region -> whole cloud (default 15)")
+    p.add_argument("--generate-dataset", type=Path, default=None, metavar="DIR",
+                   help="render a synthetic Cornell-layout dataset into DIR instead of running episodes")
+    p.add_argument("--n-scenes", type=int, default=100, help="--generate-dataset: scenes to render (default 100)")
+    p.add_argument("--first-scene", type=int, default=0,
+                   help="--generate-dataset: index of the first scene, pcdXXXX (default 0)")
+    p.add_argument("--seed-offset", type=int, default=1000,
+                   help="--generate-dataset: drop seed of scene i is offset + i // n_objects (default 1000, "
+                        "apart from the trials' seeds 0-9)")
+    p.add_argument("--top-k", type=int, default=5,
+                   help="--generate-dataset: positive rectangles per scene (default 5)")
+    p.add_argument("--n-negatives", type=int, default=3,
+                   help="--generate-dataset: negative (rejected) rectangles per scene (default 3)")
+    p.add_argument("--camera-jitter", type=float, default=0.0,
+                   help="--generate-dataset: +- metres of random camera displacement per scene (default 0)")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario YAML to start from (default: the built-in layout); "
                         "--object/--seed override its object and seed")
@@ -93,6 +125,10 @@ def handle(args) -> int:
         for o in objects:
             get_object(o)
 
+    if args.generate_dataset is not None:
+        return _generate(args, objects)
+    seeder_factory = _hybrid_factory(args)
+
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
 
     out: Path = args.out
@@ -104,12 +140,14 @@ def handle(args) -> int:
         scenario = _scenario(args, name, args.seed)
         scenario.to_yaml(out / "scenario.yaml")
         opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
-        rec = run_episode(scenario, args.method, options=opts).to_dict()
+        rec = _run(run_episode, scenario, args.method, seeder_factory, options=opts)
         records = [r for r in _load_done(episodes_path)
                    if (r["object"], r["seed"], r["method"]) != (rec["object"], rec["seed"], rec["method"])]
         records.append(rec)
         write_json(episodes_path, records)
         write_json(summary_path, summarize(records))
+        write_json(out / f"summary_{args.method}.json",
+                   _method_summary(summarize, [r for r in records if r["method"] == args.method]))
         _print_episode(rec)
         print(f"wrote {episodes_path}, {summary_path}" + (f" and {len(rec['pictures'])} pictures" if rec["pictures"] else ""))
         return 0
@@ -130,18 +168,87 @@ def handle(args) -> int:
         if layout not in tools:
             tools[layout] = EpisodeTools(scenario)
         opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures)
-        rec = run_episode(scenario, args.method, tools=tools[layout], options=opts).to_dict()
+        rec = _run(run_episode, scenario, args.method, seeder_factory, tools=tools[layout], options=opts)
         records.append(rec)
         write_json(episodes_path, records)
         ok = sum(r["success"] for r in records)
         bar.set_postfix_str(f"{ok}/{len(records)} ok")
     selected = [r for r in records if (r["object"], r["seed"]) in set(plan) and r["method"] == args.method]
-    summary = summarize(selected)
+    summary = _method_summary(summarize, selected)
     write_json(summary_path, summary)
+    write_json(out / f"summary_{args.method}.json", summary)
     _plot_summary(out / "summary.png", summary, selected)
     _print_summary(summary)
     print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
     return 0
+
+
+def _generate(args, objects) -> int:
+    from fvitgrasp.sim.synthetic import SyntheticConfig, generate_dataset
+
+    if args.trials:
+        raise ValueError("give either --generate-dataset DIR or --trials N, not both")
+    base = _scenario(args, objects[0], 0) if args.scenario is not None else None
+    config = SyntheticConfig(objects=tuple(objects), seed_offset=args.seed_offset, top_k=args.top_k,
+                             n_negatives=args.n_negatives, camera_jitter=args.camera_jitter,
+                             base_scenario=base)
+    manifest = generate_dataset(args.generate_dataset, args.n_scenes, config, first_scene=args.first_scene)
+    stems = [f"pcd{i:04d}" for i in range(args.first_scene, args.first_scene + args.n_scenes)]
+    rows = [manifest["scenes"][s] for s in stems if s in manifest["scenes"]]
+    written = [r for r in rows if "skipped" not in r]
+    print(f"{len(written)} scenes written, {len(rows) - len(written)} skipped (no feasible grasp) "
+          f"in {args.generate_dataset}; {sum(r['n_positives'] for r in written)} positive and "
+          f"{sum(r['n_negatives'] for r in written)} negative rectangles; see manifest.json")
+    return 0
+
+
+def _hybrid_factory(args):
+    """None for the geometric method; for hybrid a function scenario -> HybridSeedMask with
+    the detector loaded once (and run once on a blank image, so torch's start-up is not timed
+    in the first episode)."""
+    if args.method != "hybrid":
+        if args.detector is not None:
+            raise ValueError("--detector is only used with --method hybrid")
+        return None
+    if args.detector is None:
+        raise ValueError("--method hybrid needs --detector CKPT (a checkpoint written by fvitgrasp train)")
+    import numpy as np
+
+    from fvitgrasp.inference import GraspDetector
+    from fvitgrasp.sim.hybrid import HybridSeedMask, HybridSettings
+
+    detector = GraspDetector.from_checkpoint(args.detector, device=args.detector_device)
+    detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
+    settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
+    return lambda scenario: HybridSeedMask(detector, scenario, settings)
+
+
+def _run(run_episode, scenario, method, seeder_factory, **kwargs) -> dict:
+    from fvitgrasp.sim.hybrid import summarize_log
+
+    if seeder_factory is None:
+        return run_episode(scenario, method, **kwargs).to_dict()
+    seeder = seeder_factory(scenario)
+    rec = run_episode(scenario, method, seed_mask_fn=seeder, **kwargs).to_dict()
+    rec["hybrid"] = summarize_log(seeder.log)
+    return rec
+
+
+def _method_summary(summarize, records: list[dict]) -> dict:
+    """``summarize`` plus, for hybrid records, how often the predicted region was used."""
+    import numpy as np
+
+    summary = summarize(records)
+    hyb = [r["hybrid"] for r in records if r.get("hybrid")]
+    if hyb:
+        t = np.array([h["t_predict_s"] for h in hyb], dtype=float)
+        summary["hybrid"] = {
+            "n_predictions": int(sum(h["n_predictions"] for h in hyb)),
+            "n_fallbacks": int(sum(h["n_fallbacks"] for h in hyb)),
+            "episodes_with_fallback": int(sum(h["n_fallbacks"] > 0 for h in hyb)),
+            "t_predict_s": {"mean": float(t.mean()), "median": float(np.median(t)), "max": float(t.max())},
+        }
+    return summary
 
 
 def _layout_key(scenario) -> str:
