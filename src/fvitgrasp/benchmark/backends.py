@@ -9,8 +9,7 @@ Each backend turns ``(model, dtype, device, example batch)`` into a plain callab
                    ``torch.autocast`` (the usual way to run a PyTorch model in bf16/fp16).
 ``fast``           :func:`fvitgrasp.models.fast.optimize_for_inference`: deformable conv
                    as gather + matmul, BatchNorm folded, weights cast once, channels-last.
-``compile``        ``torch.compile`` (Inductor) of ``fast`` with the depthwise conv as
-                   shifted multiply-adds (fused with bias + GELU) and weight freezing
+``compile``        ``torch.compile`` (Inductor) of ``fast``, with weight freezing
                    (constant-folded, oneDNN-prepacked weights on CPU).
 ``autotune``       as ``compile`` with ``mode="max-autotune-no-cudagraphs"``: Inductor
                    also tries its own GEMM templates (on CPU: C++ micro-kernels using
@@ -116,8 +115,9 @@ def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, exampl
 
     # every prepared copy is a new module instance: a new cache entry for the same code
     torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-    # shifted depthwise conv: Inductor fuses it with bias + GELU (no separate conv kernel)
-    fast = optimize_for_inference(model, dtype=dtype, dwconv_impl="shifted")
+    # dwconv_impl="shifted" (fusable with bias + GELU) measured slower than the oneDNN
+    # depthwise conv on the 2-core CPU (43 vs 33 ms, compile bf16, batch 1), so not used
+    fast = optimize_for_inference(model, dtype=dtype)
     cudagraphs = mode == "reduce-overhead"
     compiled = torch.compile(fast, mode=mode, dynamic=False, fullgraph=False)
     # Inductor compiles lazily, on the first call: run it here under freezing so weights

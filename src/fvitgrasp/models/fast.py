@@ -16,8 +16,9 @@ within 1e-4 by tests):
   positions and the bilinear weights stay float32 (a bf16 position would be off by up
   to a quarter pixel); the gathered values and the merging matmul use ``dtype``. With
   ``deform_impl="torchvision"`` (no bf16 CPU kernel) the whole merging stays float32.
-- **Depthwise 3x3 conv as shifted multiply-adds** (``dwconv_impl="shifted"``, for
-  ``torch.compile`` only: it lets Inductor fuse conv + bias + GELU into one pass).
+- Optional: **depthwise 3x3 conv as shifted multiply-adds** (``dwconv_impl="shifted"``):
+  lets ``torch.compile`` fuse conv + bias + GELU into one pass; exact, but measured
+  slower than oneDNN's depthwise conv on the 2-core CPU, so off by default.
 - **channels-last** memory format for ResNet-50 (oneDNN's preferred conv layout; LITv2
   already runs channels-last internally).
 """
