@@ -138,6 +138,23 @@ def test_one_hybrid_episode_moves_the_object_to_the_other_bin(drake_models, scen
     assert rec.t_grasp_search_s >= log["t_predict_s"] + log["t_region_s"]
 
 
+@pytest.mark.slow
+def test_region_without_a_feasible_grasp_falls_back_to_the_whole_cloud(drake_models, scenario):
+    """A seed mask that selects nothing gives no grasp; the episode then searches the whole
+    cloud (``n_region_fallbacks``) and still moves the object."""
+    from fvitgrasp.sim.episode import run_episode
+
+    calls = []
+
+    def nothing(obs):
+        calls.append(len(obs.p_W))
+        return np.zeros(len(obs.p_W), dtype=bool)
+
+    rec = run_episode(scenario, "hybrid", seed_mask_fn=nothing)
+    assert calls and rec.n_region_fallbacks == len(calls)
+    assert rec.success, rec.reason
+
+
 def test_sim_modules_do_not_import_torch():
     import subprocess
     import sys

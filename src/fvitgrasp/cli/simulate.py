@@ -10,8 +10,9 @@ an interrupted run resumes.
 
 ``--method hybrid --detector CKPT`` narrows the antipodal search's seeds to the region a
 trained grasp detector predicts on the source camera's image (``fvitgrasp.sim.hybrid``);
-each record then carries a ``hybrid`` entry (predictions, fallbacks to the whole cloud,
-inference time). ``summary_<method>.json`` is written next to ``summary.json``, so runs of
+each record then carries a ``hybrid`` entry (predictions, regions too small -> whole cloud,
+inference time) and ``n_region_fallbacks`` (region searches without a feasible grasp, redone
+on the whole cloud). ``summary_<method>.json`` is written next to ``summary.json``, so runs of
 both methods into one folder keep one summary each.
 
 ``--generate-dataset DIR --n-scenes N`` renders a synthetic grasp dataset in the Cornell
@@ -246,6 +247,7 @@ def _method_summary(summarize, records: list[dict]) -> dict:
             "n_predictions": int(sum(h["n_predictions"] for h in hyb)),
             "n_fallbacks": int(sum(h["n_fallbacks"] for h in hyb)),
             "episodes_with_fallback": int(sum(h["n_fallbacks"] > 0 for h in hyb)),
+            "n_search_fallbacks": int(sum(r.get("n_region_fallbacks", 0) for r in records)),
             "t_predict_s": {"mean": float(t.mean()), "median": float(np.median(t)), "max": float(t.max())},
         }
     return summary

@@ -64,6 +64,7 @@ class EpisodeResult:
     n_attempts: int = 0
     n_ik_solves: int = 0
     grasp_score: float = float("nan")
+    n_region_fallbacks: int = 0          # seeded searches that found nothing feasible -> whole cloud
     X_WO_final: list = field(default_factory=list)
     pictures: dict = field(default_factory=dict)
 
@@ -121,7 +122,9 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
     """Run one episode of ``scenario`` and return its record (never raises for a failed pick).
 
     ``seed_mask_fn(observation) -> (N,) bool | None`` narrows where grasps are seeded (the
-    hook for a learned method); ``None`` is the geometric baseline.
+    hook for a learned method, see :mod:`fvitgrasp.sim.hybrid`); ``None`` is the geometric
+    baseline. When a narrowed search finds no feasible grasp the whole cloud is searched
+    as well (counted in ``n_region_fallbacks``, and its time is part of the grasp search).
     """
     from pydrake.systems.analysis import Simulator
 
@@ -238,6 +241,11 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
         t0 = time.perf_counter()
         seed_mask = seed_mask_fn(obs) if seed_mask_fn is not None else None
         found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker, seed_mask=seed_mask)
+        if seed_mask is not None and not found.feasible.any():
+            # nothing feasible seeded in the narrowed region (e.g. only bin-colliding seeds
+            # there): search the whole cloud, as the geometric method does
+            rec.n_region_fallbacks += 1
+            found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker)
         rec.t_grasp_search_s += time.perf_counter() - t0
         rec.n_grasp_candidates = len(found.grasps)
         rec.n_feasible_grasps = int(found.feasible.sum())
