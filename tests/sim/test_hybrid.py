@@ -174,40 +174,47 @@ def test_cli_hybrid_needs_a_detector(drake_models, tmp_path, capsys):
     assert "--detector is only used with --method hybrid" in capsys.readouterr().err
 
 
+_CLI_SCRIPT = """
+import sys, torch
+from fvitgrasp.cli.main import main
+from fvitgrasp.geometry.rects import GraspRects
+from fvitgrasp.models.checkpoint_io import save_checkpoint
+from fvitgrasp.models.encoding import encode_targets, input_affine
+from fvitgrasp.models.registry import create_model
+u, v, tmp, obj, seed = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5]
+img, crop, head = 64, 360, "rect_cossin"
+rect = GraspRects([[u, v, 0.0, 40, 20]]).transformed(input_affine((640, 480), img, crop))
+target = encode_targets(rect, head, (img, img))[0]
+model = create_model("fvit_grasp_tiny", head_type=head, img_size=img)
+with torch.no_grad():
+    model.head.mlp[-1].weight.zero_()
+    model.head.mlp[-1].bias.copy_(torch.as_tensor(target))
+ckpt = save_checkpoint(tmp + "/fixed.safetensors", model, {"head_type": head, "img_size": img, "crop_size": crop})
+sys.exit(main(["simulate", "--method", "hybrid", "--detector", str(ckpt), "--object", obj, "--seed", seed,
+               "--no-pictures", "--no-meshcat", "--out", tmp + "/hybrid"]))
+"""
+
+
 @pytest.mark.slow
-def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, tmp_path):
+def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, observation, tmp_path):
     """``simulate --method hybrid --detector CKPT``: a tiny network whose output is fixed to
-    a rectangle on the object (bias only), loaded through ``GraspDetector`` by the CLI."""
+    a rectangle on the object (bias only), loaded through ``GraspDetector`` by the CLI.
+
+    Run in a fresh process: importing torchvision (its triton import) after VTK has rendered
+    in the same process crashes (both bring an LLVM); the CLI loads the detector before it
+    renders, which is safe, but this test process has rendered already."""
     import json
+    import subprocess
+    import sys
 
-    torch = pytest.importorskip("torch")
-    from fvitgrasp.cli.main import main
-    from fvitgrasp.models.checkpoint_io import save_checkpoint
-    from fvitgrasp.models.encoding import encode_targets, input_affine
-    from fvitgrasp.models.registry import create_model
-    from fvitgrasp.sim import perception
-    from fvitgrasp.sim.station import build_scene_diagram, settle_object
-    from fvitgrasp.sim.synthetic import _Scene
-
-    diagram, _, _ = build_scene_diagram(scenario, settle_object(scenario), include_picture=False)
-    obs = perception.observe_bin(_Scene(diagram, scenario), diagram.CreateDefaultContext(), "bin1")
-    u, v = centre_pixel(obs)
-    img, crop, head = 64, 360, "rect_cossin"
-    target = encode_targets(GraspRects([[u, v, 0.0, 40, 20]]).transformed(input_affine((640, 480), img, crop)),
-                            head, (img, img))[0]
-    model = create_model("fvit_grasp_tiny", head_type=head, img_size=img)
-    with torch.no_grad():
-        model.head.mlp[-1].weight.zero_()
-        model.head.mlp[-1].bias.copy_(torch.as_tensor(target))
-    ckpt = save_checkpoint(tmp_path / "fixed.safetensors", model,
-                           {"head_type": head, "img_size": img, "crop_size": crop})
-
-    out = tmp_path / "hybrid"
-    assert main(["simulate", "--method", "hybrid", "--detector", str(ckpt), "--object", OBJECT,
-                 "--seed", str(SEED), "--no-pictures", "--no-meshcat", "--out", str(out)]) == 0
-    (rec,) = json.loads((out / "episodes.json").read_text())
+    pytest.importorskip("torch")
+    u, v = centre_pixel(observation)
+    run = subprocess.run([sys.executable, "-c", _CLI_SCRIPT, str(u), str(v), str(tmp_path), OBJECT, str(SEED)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    (rec,) = json.loads((tmp_path / "hybrid" / "episodes.json").read_text())
     assert rec["method"] == "hybrid" and rec["success"] is True, rec["reason"]
     assert rec["hybrid"]["n_predictions"] >= 1 and rec["hybrid"]["n_fallbacks"] == 0
     np.testing.assert_allclose(rec["hybrid"]["calls"][0]["rect"][:2], [u, v], atol=1.0)
-    summary = json.loads((out / "summary_hybrid.json").read_text())
+    summary = json.loads((tmp_path / "hybrid" / "summary_hybrid.json").read_text())
     assert summary["n_episodes"] == 1 and summary["hybrid"]["n_fallbacks"] == 0

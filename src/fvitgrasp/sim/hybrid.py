@@ -15,6 +15,11 @@ the log says so.
 The detector's inference runs inside the episode's grasp-search timer (the seed mask is
 computed there), so ``t_grasp_search_s`` of the hybrid includes it and is comparable with the
 geometric method's; :attr:`HybridSeedMask.log` also records it separately.
+
+Process order matters: load the detector (import torch / torchvision) *before* the first
+VTK render in the process. Importing torchvision after Drake's VTK renderer has drawn (with
+Mesa's llvmpipe) crashed the interpreter here (segmentation fault while triton loads; both
+bring an LLVM). ``fvitgrasp simulate --method hybrid`` loads the detector first.
 """
 
 from __future__ import annotations
