@@ -114,7 +114,7 @@ def test_search_seeds_only_inside_the_region(observation, scenario, drake_models
 
 
 @pytest.mark.slow
-def test_one_hybrid_episode_moves_the_object_to_the_other_bin(drake_models, scenario):
+def test_one_hybrid_episode_moves_the_object_to_the_other_bin(drake_models, scenario, monkeypatch):
     from fvitgrasp.sim.episode import run_episode
     from fvitgrasp.sim.hybrid import summarize_log
 
@@ -129,7 +129,20 @@ def test_one_hybrid_episode_moves_the_object_to_the_other_bin(drake_models, scen
     obs = perception.observe_bin(_Scene(diagram, scenario), diagram.CreateDefaultContext(), "bin1")
     u, v = centre_pixel(obs)
     seeder = HybridSeedMask(FixedPredictor([u, v, 0.0, 40, 30]), scenario)
-    rec = run_episode(scenario, "hybrid", seed_mask_fn=seeder)
+    import fvitgrasp.sim.grasping as grasping
+    from fvitgrasp.sim.episode import EpisodeOptions
+
+    seen = []
+    real_search = grasping.search_grasps
+
+    def recording_search(*args, **kwargs):  # the narrowed search gets the region's settings
+        seen.append((kwargs.get("seed_mask") is not None, kwargs.get("settings")))
+        return real_search(*args, **kwargs)
+
+    region = grasping.GraspSearchSettings(n_seeds=40)
+    monkeypatch.setattr(grasping, "search_grasps", recording_search)
+    rec = run_episode(scenario, "hybrid", seed_mask_fn=seeder, options=EpisodeOptions(region_search=region))
+    assert seen and all(masked and settings is region for masked, settings in seen)
     assert rec.method == "hybrid"
     assert rec.success, rec.reason
     assert (rec.source_bin, rec.target_bin) == ("bin1", "bin2")
@@ -172,6 +185,8 @@ def test_cli_hybrid_needs_a_detector(drake_models, tmp_path, capsys):
     assert "--method hybrid needs --detector CKPT" in capsys.readouterr().err
     assert main(["simulate", "--detector", str(tmp_path / "x.safetensors"), "--out", str(tmp_path)]) == 1
     assert "--detector is only used with --method hybrid" in capsys.readouterr().err
+    assert main(["simulate", "--region-seeds", "30", "--out", str(tmp_path)]) == 1
+    assert "--region-seeds is only used with --method hybrid" in capsys.readouterr().err
 
 
 _CLI_SCRIPT = """

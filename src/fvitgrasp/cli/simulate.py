@@ -54,6 +54,9 @@ def register(subparsers) -> None:
                    help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
     p.add_argument("--min-region-points", type=int, default=15,
                    help="hybrid: fewer cloud points in the region -> whole cloud (default 15)")
+    p.add_argument("--region-seeds", type=int, default=None,
+                   help="hybrid: antipodal seeds drawn in the predicted region (default: the geometric "
+                        "search's 120)")
     p.add_argument("--generate-dataset", type=Path, default=None, metavar="DIR",
                    help="render a synthetic Cornell-layout dataset into DIR instead of running episodes")
     p.add_argument("--n-scenes", type=int, default=100, help="--generate-dataset: scenes to render (default 100)")
@@ -128,6 +131,7 @@ def handle(args) -> int:
 
     if args.generate_dataset is not None:
         return _generate(args, objects)
+    region_search = _region_search(args)
     seeder_factory = _hybrid_factory(args)
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
@@ -140,7 +144,8 @@ def handle(args) -> int:
         name = args.object or "006_mustard_bottle"
         scenario = _scenario(args, name, args.seed)
         scenario.to_yaml(out / "scenario.yaml")
-        opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
+        opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat,
+                              region_search=region_search)
         rec = _run(run_episode, scenario, args.method, seeder_factory, options=opts)
         records = [r for r in _load_done(episodes_path)
                    if (r["object"], r["seed"], r["method"]) != (rec["object"], rec["seed"], rec["method"])]
@@ -168,7 +173,8 @@ def handle(args) -> int:
         layout = _layout_key(scenario)
         if layout not in tools:
             tools[layout] = EpisodeTools(scenario)
-        opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures)
+        opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures,
+                              region_search=region_search)
         rec = _run(run_episode, scenario, args.method, seeder_factory, tools=tools[layout], options=opts)
         records.append(rec)
         write_json(episodes_path, records)
@@ -222,6 +228,19 @@ def _hybrid_factory(args):
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
     return lambda scenario: HybridSeedMask(detector, scenario, settings)
+
+
+def _region_search(args):
+    """GraspSearchSettings of the hybrid's narrowed search (None: the defaults)."""
+    if args.region_seeds is None:
+        return None
+    if args.method != "hybrid":
+        raise ValueError("--region-seeds is only used with --method hybrid")
+    if args.region_seeds < 1:
+        raise ValueError(f"--region-seeds must be >= 1, found {args.region_seeds}")
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+
+    return GraspSearchSettings(n_seeds=args.region_seeds)
 
 
 def _run(run_episode, scenario, method, seeder_factory, **kwargs) -> dict:

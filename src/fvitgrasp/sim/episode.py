@@ -90,6 +90,8 @@ class EpisodeOptions:
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
                                          # may keep rolling slowly on a frictionless-rolling floor)
     max_extra_settle_time: float = 3.0   # s of extra simulation to let it come to rest
+    region_search: object | None = None  # GraspSearchSettings for a narrowed (seed_mask) search,
+                                         # e.g. fewer seeds in a detector's region; None = defaults
 
 
 class EpisodeTools:
@@ -240,7 +242,8 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
 
         t0 = time.perf_counter()
         seed_mask = seed_mask_fn(obs) if seed_mask_fn is not None else None
-        found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker, seed_mask=seed_mask)
+        found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker, seed_mask=seed_mask,
+                              settings=opts.region_search if seed_mask is not None else None)
         if seed_mask is not None and not found.feasible.any():
             # nothing feasible seeded in the narrowed region (e.g. only bin-colliding seeds
             # there): search the whole cloud, as the geometric method does
