@@ -26,3 +26,14 @@ def test_failed_write_keeps_old_content(tmp_path):
             raise RuntimeError("crash")
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["x.png"]
+
+
+def test_write_bytes_atomic_writes_text_and_bytes_readable_by_all(tmp_path):
+    from fvitgrasp.atomic import write_bytes_atomic
+
+    text_path = write_bytes_atomic(tmp_path / "a" / "x.txt", "héllo")
+    assert text_path.read_text(encoding="utf-8") == "héllo"
+    blob_path = write_bytes_atomic(tmp_path / "y.bin", b"\x00\x01")
+    assert blob_path.read_bytes() == b"\x00\x01"
+    assert (blob_path.stat().st_mode & 0o777) == 0o644  # mkstemp alone would leave 0600
+    assert not [p for p in tmp_path.rglob(".*") if p.is_file()]  # no temporary left behind

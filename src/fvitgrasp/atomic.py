@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_output", "write_json_atomic"]
+__all__ = ["atomic_output", "write_bytes_atomic", "write_json_atomic"]
 
 
 @contextmanager
@@ -25,6 +25,8 @@ def atomic_output(path: str | Path, suffix: str | None = None) -> Iterator[Path]
     The temporary name ends in ``suffix`` (default: ``path``'s own suffix, so writers that
     choose a format by extension, such as Pillow's ``save``, still work). The parent folder
     is created. On any exception the temporary file is removed and ``path`` is untouched.
+    The result is readable by everyone (0644), like a file written with ``open``, not
+    private as ``mkstemp`` makes its files.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -34,15 +36,26 @@ def atomic_output(path: str | Path, suffix: str | None = None) -> Iterator[Path]
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
+def write_bytes_atomic(path: str | Path, data: bytes | str) -> Path:
+    """Write ``data`` (text is UTF-8 encoded) to ``path`` atomically, flushed to disk
+    before the rename; returns ``path``."""
+    path = Path(path)
+    blob = data.encode() if isinstance(data, str) else data
+    with atomic_output(path, suffix=".tmp") as tmp:
+        with open(tmp, "wb") as f:
+            f.write(blob)
+            f.flush()
+            os.fsync(f.fileno())
+    return path
+
+
 def write_json_atomic(path: str | Path, data: Any, indent: int = 2) -> Path:
     """Write ``data`` as JSON to ``path`` atomically; returns ``path``."""
-    path = Path(path)
-    with atomic_output(path, suffix=".tmp") as tmp:
-        tmp.write_text(json.dumps(data, indent=indent))
-    return path
+    return write_bytes_atomic(path, json.dumps(data, indent=indent) + "\n")

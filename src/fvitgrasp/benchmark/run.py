@@ -30,7 +30,6 @@ import json
 import os
 import platform
 import statistics
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ import numpy as np
 import torch
 import torch._dynamo
 
+from fvitgrasp.atomic import write_bytes_atomic
 from fvitgrasp.benchmark.backends import BACKENDS, DTYPES, BackendUnavailable, prepare_backend
 from fvitgrasp.benchmark.flops import count_gmacs, count_params
 
@@ -280,18 +280,7 @@ def environment() -> dict[str, Any]:
 
 def write_rows(rows: list[dict[str, Any]], path: str | Path) -> Path:
     """Write the rows as a JSON list, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(rows, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_bytes_atomic(path, json.dumps(rows, indent=1) + "\n")
 
 
 def format_markdown(rows: list[dict[str, Any]], baseline: str = BASELINE_MODEL) -> str:

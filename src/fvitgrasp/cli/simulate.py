@@ -305,7 +305,7 @@ def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from fvitgrasp.sim.episode import _atomic_write
+    from fvitgrasp.atomic import write_bytes_atomic
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
     names = list(summary["per_object"])
@@ -322,4 +322,4 @@ def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    _atomic_write(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())

@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from fvitgrasp.atomic import write_bytes_atomic
 from fvitgrasp.models.litv2 import _key_report
 from fvitgrasp.models.registry import GraspModel, ModelConfig, create_model_from_config
 
@@ -38,19 +37,6 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
     return path.with_suffix(".safetensors"), path.with_suffix(".json")
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
 
 def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any] | None = None) -> Path:
     """Write ``model``'s weights and config (+ JSON-serialisable ``metadata``); returns the weights path."""
@@ -67,7 +53,7 @@ def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any
     weights_path, sidecar_path = checkpoint_paths(path)
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
     blob = save(tensors, metadata={"format": FORMAT, "model": model.config.name})
-    _atomic_write_bytes(weights_path, blob)
+    write_bytes_atomic(weights_path, blob)
     sidecar = {
         "format": FORMAT,
         "version": VERSION,
@@ -76,7 +62,7 @@ def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any
         "weights_file": weights_path.name,
         "weights_sha256": hashlib.sha256(blob).hexdigest(),
     }
-    _atomic_write_bytes(sidecar_path, (json.dumps(sidecar, indent=2, sort_keys=True) + "\n").encode())
+    write_bytes_atomic(sidecar_path, (json.dumps(sidecar, indent=2, sort_keys=True) + "\n").encode())
     return weights_path
 
 

@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from fvitgrasp.atomic import write_bytes_atomic
 from fvitgrasp.sim.scenario import Scenario
 
 METHODS = ("geometric",)
@@ -195,7 +194,7 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
             meshcat.PublishRecording()
             if opts.out_dir is not None:
                 path = Path(opts.out_dir) / f"{scenario.object}_seed{scenario.seed}_meshcat.html"
-                _atomic_write(path, meshcat.StaticHtml())
+                write_bytes_atomic(path, meshcat.StaticHtml())
                 pictures["meshcat_html"] = path.name
         if opts.pictures and opts.out_dir is not None:
             pictures.update(_save_pictures(opts.out_dir, scenario, data))
@@ -310,20 +309,6 @@ def _attempt_reason(attempt: int, reason: str) -> str:
 
 
 # ------------------------------------------------------------------------------ pictures
-def _atomic_write(path: Path, text: str | bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(text.encode() if isinstance(text, str) else text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
 
 def _save_png(path: Path, image: np.ndarray) -> None:
     import io
@@ -332,7 +317,7 @@ def _save_png(path: Path, image: np.ndarray) -> None:
 
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")
-    _atomic_write(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def _save_fig(path: Path, fig) -> None:
@@ -340,7 +325,7 @@ def _save_fig(path: Path, fig) -> None:
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _atomic_write(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
@@ -444,4 +429,4 @@ def summarize(records: list[dict]) -> dict:
 
 
 def write_json(path: Path, obj) -> None:
-    _atomic_write(Path(path), json.dumps(obj, indent=2))
+    write_bytes_atomic(Path(path), json.dumps(obj, indent=2))

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from fvitgrasp.atomic import write_bytes_atomic
 from fvitgrasp.sim.models import get_object
 
 
@@ -213,7 +213,7 @@ class Scenario:
         """The scenario as YAML text; written atomically to ``path`` when given."""
         text = yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None)
         if path is not None:
-            _atomic_write_text(Path(path), text)
+            write_bytes_atomic(path, text)
         return text
 
     @classmethod
@@ -227,19 +227,6 @@ class Scenario:
             raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
         return cls.from_dict(data, source=str(path))
 
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _type_name(tp) -> str:
