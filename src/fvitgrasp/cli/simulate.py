@@ -34,7 +34,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "simulate",
         help="simulated bin picking in Drake (one episode or seeded trials)",
-        description=__doc__,
+        description=__doc__.replace("``", "'"),  # the docstring's literals, as plain quotes
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--object", default=None,
