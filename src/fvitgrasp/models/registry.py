@@ -45,13 +45,14 @@ class ModelConfig:
 
     name: str = "fvit_grasp_s"
     backbone: str = "litv2"  # "litv2" | "resnet50"
-    embed_dim: int = 96
-    depths: tuple[int, ...] = (2, 2, 6, 2)
-    num_heads: tuple[int, ...] = (3, 6, 12, 24)
-    alpha: float = 0.9
-    local_ws: tuple[int, ...] = (0, 0, 2, 1)
-    mlp_ratio: float = 4.0
-    drop_path_rate: float = 0.1
+    # the backbone's defaults are LITv2-S's, taken from LITv2Config so they cannot drift
+    embed_dim: int = LITv2Config.embed_dim
+    depths: tuple[int, ...] = LITv2Config.depths
+    num_heads: tuple[int, ...] = LITv2Config.num_heads
+    alpha: float = LITv2Config.alpha
+    local_ws: tuple[int, ...] = LITv2Config.local_ws
+    mlp_ratio: float = LITv2Config.mlp_ratio
+    drop_path_rate: float = 0.1  # stochastic depth while training (LITv2Config's default is 0.0)
     head_type: str = "rect"
     head_hidden: tuple[int, ...] = (2048, 1024)
     head_dropout: float = 0.1
