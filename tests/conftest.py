@@ -60,3 +60,23 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def rewrite_checkpoint_record():
+    """A function ``(path, edit)`` that rewrites the config record in a checkpoint's
+    safetensors header with ``edit(record)`` (in place), to build mismatched checkpoints."""
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    def rewrite(path, edit):
+        with safe_open(str(path), framework="pt") as f:
+            header = dict(f.metadata())
+        record = json.loads(header["fvitgrasp"])
+        edit(record)
+        header["fvitgrasp"] = json.dumps(record)
+        save_file(load_file(str(path)), str(path), metadata=header)
+
+    return rewrite

@@ -120,13 +120,11 @@ def test_checkpoint_without_crop_uses_the_short_side(tmp_path):
     assert A[0, 0] == pytest.approx(64 / 480)
 
 
-def test_checkpoint_of_another_configuration_lists_keys(tmp_path):
+def test_checkpoint_of_another_configuration_lists_keys(tmp_path, rewrite_checkpoint_record):
     model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
     path = save_checkpoint(tmp_path / "m.safetensors", model, {"crop_size": 240})
-    sidecar = tmp_path / "m.json"
-    data = json.loads(sidecar.read_text())
-    data["model_config"]["head_type"] = "polygon"  # 8 outputs, the weights have 5
-    sidecar.write_text(json.dumps(data))
+    # 8 outputs, the weights have 5
+    rewrite_checkpoint_record(path, lambda r: r["model_config"].update(head_type="polygon"))
     with pytest.raises(ValueError, match="head"):
         GraspDetector.from_checkpoint(path)
 

@@ -1,4 +1,4 @@
-"""Project checkpoints: safetensors + JSON sidecar, atomic, strict, clear errors."""
+"""Project checkpoints: one safetensors unit (config in its header) + a JSON copy; atomic, strict, clear errors."""
 
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ def test_round_trip_same_outputs_and_metadata(tmp_path):
     assert not [p for p in weights.parent.iterdir() if p.name.endswith(".tmp")]  # no temp files left
     side = json.loads(sidecar.read_text())
     assert side["model_config"]["head_type"] == "rect_cossin" and side["metadata"]["epoch"] == 3
+    sidecar.unlink()  # the JSON is a readable copy: the safetensors file alone is the checkpoint
     loaded, meta = load_checkpoint(tmp_path / "run" / "best")  # stem works too
     assert meta == {"epoch": 3, "accuracy": 0.5}
     assert loaded.config == model.config and not loaded.training
@@ -46,27 +47,88 @@ def test_other_configuration_lists_keys(tmp_path):
         load_weights_into(resnet, path)
 
 
-def test_sidecar_config_not_matching_weights(tmp_path):
+def test_header_config_not_matching_weights(tmp_path, rewrite_checkpoint_record):
     path = save_checkpoint(tmp_path / "a.safetensors", create_model("fvit_grasp_tiny"), {})
-    sidecar = checkpoint_paths(path)[1]
-    data = json.loads(sidecar.read_text())
-    data["model_config"]["depths"] = [1, 1, 1, 1]
-    sidecar.write_text(json.dumps(data))
+    rewrite_checkpoint_record(path, lambda r: r["model_config"].update(depths=[1, 1, 1, 1]))
     with pytest.raises(ValueError, match="unexpected keys.*layers.2.blocks.1"):
         load_checkpoint(path)
     with pytest.raises(ValueError, match="depths: checkpoint"):
         load_checkpoint(path, expected_config=get_config("fvit_grasp_tiny"))
+    rewrite_checkpoint_record(path, lambda r: r.update(metadata=[1]))
+    with pytest.raises(ValueError, match="a.safetensors: 'metadata' must be a JSON object"):
+        load_checkpoint(path)
+
+
+def test_edited_json_copy_does_not_change_the_checkpoint(tmp_path):
+    path = save_checkpoint(tmp_path / "a.safetensors", create_model("fvit_grasp_tiny"), {"k": 1})
+    sidecar = checkpoint_paths(path)[1]
+    data = json.loads(sidecar.read_text())
+    data["model_config"]["depths"] = [1, 1, 1, 1]
+    sidecar.write_text(json.dumps(data))
+    model, meta = load_checkpoint(path)
+    assert model.config.depths == (1, 1, 2, 1) and meta == {"k": 1}
+
+
+def test_kill_between_weights_and_json_leaves_a_loadable_checkpoint(tmp_path, monkeypatch):
+    from fvitgrasp.models import checkpoint_io
+
+    real = checkpoint_io.write_bytes_atomic
+    calls = []
+
+    def dies_on_json(path, data):
+        calls.append(path)
+        if str(path).endswith(".json"):
+            raise KeyboardInterrupt("killed between the two writes")
+        return real(path, data)
+
+    monkeypatch.setattr(checkpoint_io, "write_bytes_atomic", dies_on_json)
+    model = create_model("fvit_grasp_tiny").eval()
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(tmp_path / "best.safetensors", model, {"step": 7})
+    assert not (tmp_path / "best.json").exists()
+    loaded, meta = load_checkpoint(tmp_path / "best.safetensors")
+    assert meta == {"step": 7}
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(_x()), model(_x()), atol=0, rtol=0)
+
+
+def _as_version_1(path):
+    """Strip the header record: what a version-1 checkpoint (config in the JSON only) is."""
+    from safetensors.torch import load_file, save_file
+
+    save_file(load_file(str(path)), str(path), metadata={"format": "fvitgrasp-checkpoint"})
+
+
+def test_version_1_checkpoint_needs_its_hash(tmp_path):
+    model = create_model("fvit_grasp_tiny").eval()
+    path = save_checkpoint(tmp_path / "old.safetensors", model, {"e": 1})
+    _as_version_1(path)
+    sidecar = checkpoint_paths(path)[1]
+    data = json.loads(sidecar.read_text())
+    data["version"] = 1
+    data["weights_sha256"] = __import__("hashlib").sha256(path.read_bytes()).hexdigest()
+    sidecar.write_text(json.dumps(data))
+    loaded, meta = load_checkpoint(path)  # an old pair that belongs together loads
+    assert meta == {"e": 1}
+    data["weights_sha256"] = "0" * 64
+    sidecar.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="SHA-256 does not match"):
+        load_checkpoint(path)
+    del data["weights_sha256"]
+    sidecar.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="no 'weights_sha256'.*cannot be verified"):
+        load_checkpoint(path)
+    sidecar.unlink()
+    with pytest.raises(FileNotFoundError, match="carries none in its header"):
+        load_checkpoint(path)
 
 
 def test_missing_and_corrupt_files(tmp_path):
-    with pytest.raises(FileNotFoundError, match="nothing.json"):
+    with pytest.raises(FileNotFoundError, match="nothing.safetensors"):
         load_checkpoint(tmp_path / "nothing.safetensors")
     path = save_checkpoint(tmp_path / "b.safetensors", create_model("fvit_grasp_tiny"), {})
     path.write_bytes(b"garbage")
-    with pytest.raises(ValueError, match="SHA-256 does not match"):
-        load_checkpoint(path)
-    checkpoint_paths(path)[1].write_text("{not json")
-    with pytest.raises(ValueError, match="invalid JSON at line 1"):
+    with pytest.raises(ValueError, match="b.safetensors: not a valid safetensors file"):
         load_checkpoint(path)
 
 

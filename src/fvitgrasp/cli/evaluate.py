@@ -18,9 +18,14 @@ folder of fold*/best.safetensors from `fvitgrasp train --fold all`) and reports 
 over folds. --split all scores every scene; --split train the scenes the checkpoint
 fitted (a fit diagnostic, not a result).
 
+On a synthetic dataset (`fvitgrasp simulate --generate-dataset`) it also reports how
+often the predicted centre lies on the object (from each scene's object mask) and a
+table per object; the JSON report carries them as `centre_on_object` and `per_object`.
+
 examples:
   fvitgrasp evaluate runs/s/best.safetensors --dataset /data/cornell --out report.json --figures fig/
   fvitgrasp evaluate runs/s5 --dataset /data/cornell --split kfold --out kfold.json
+  fvitgrasp evaluate drake-bin --dataset data/synth_test --split all --out synth.json
 """
 
 
@@ -78,6 +83,11 @@ def handle(args: argparse.Namespace) -> int:
     spread = f" +- {report['accuracy_std']:.4f} over {len(report['folds'])} folds" if len(report["folds"]) > 1 else ""
     print(f"split {report['split']}: accuracy {report['accuracy']:.4f}{spread} "
           f"({report['n_success']}/{report['n_images']} images)")
+    if "centre_on_object" in report:
+        print(f"centre on the object: {report['centre_on_object']:.4f}")
+    for name, row in report.get("per_object", {}).items():
+        on = f", centre on object {row['centre_on_object']:.3f}" if "centre_on_object" in row else ""
+        print(f"  {name:<22} accuracy {row['accuracy']:.3f} ({row['n_images']} images){on}")
     if args.out:
         print(f"report: {write_report(report, args.out)}")
     for path in report["figures"]:

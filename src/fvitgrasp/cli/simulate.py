@@ -65,12 +65,26 @@ def register(subparsers) -> None:
     p.add_argument("--seed-offset", type=int, default=1000,
                    help="--generate-dataset: drop seed of scene i is offset + i // n_objects (default 1000, "
                         "apart from the trials' seeds 0-9)")
-    p.add_argument("--top-k", type=int, default=5,
-                   help="--generate-dataset: positive rectangles per scene (default 5)")
+    p.add_argument("--max-positives", "--top-k", dest="max_positives", type=int, default=24,
+                   help="--generate-dataset: at most this many positives per scene: the distinct feasible "
+                        "grasps, best first (default 24)")
     p.add_argument("--n-negatives", type=int, default=3,
                    help="--generate-dataset: negative (rejected) rectangles per scene (default 3)")
-    p.add_argument("--camera-jitter", type=float, default=0.0,
-                   help="--generate-dataset: +- metres of random camera displacement per scene (default 0)")
+    p.add_argument("--camera-jitter", type=float, default=0.02,
+                   help="--generate-dataset: +- metres of random camera displacement per scene "
+                        "(default 0.02; 0: the episodes' camera)")
+    p.add_argument("--n-looks", type=int, default=8,
+                   help="--generate-dataset: lighting / floor-colour set-ups the scenes draw from "
+                        "(default 8; 0: the episodes' look)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="--generate-dataset: rendering processes on this machine (default 1)")
+    p.add_argument("--shard", default=None, metavar="i/K",
+                   help="--generate-dataset: render only scenes with index %% K == i (0 <= i < K), "
+                        "for a cluster's job array; join with 'fvitgrasp dataset merge DIR'")
+    p.add_argument("--drop", default=None, choices=["whole-bin", "centre"],
+                   help="where the object is dropped: whole-bin (anywhere on the floor, against walls, "
+                        "in corners) or centre (+-6 cm, the first release's). Default: whole-bin for "
+                        "--generate-dataset, the scenario's (centre) for episodes")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario YAML to start from (default: the built-in layout); "
                         "--object/--seed override its object and seed")
@@ -93,8 +107,14 @@ def _scenario(args, object_name: str, seed: int):
     if args.scenario is not None:
         base = Scenario.from_yaml(args.scenario).to_dict()
         base.update(object=object_name, seed=seed)
-        return Scenario.from_dict(base, source=str(args.scenario))
-    return Scenario(object_name, seed)
+        scenario = Scenario.from_dict(base, source=str(args.scenario))
+    else:
+        scenario = Scenario(object_name, seed)
+    if getattr(args, "drop", None) is not None:
+        import dataclasses
+
+        scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution=args.drop))
+    return scenario
 
 
 def _load_done(path: Path) -> list[dict]:
@@ -191,21 +211,27 @@ def handle(args) -> int:
 
 
 def _generate(args, objects) -> int:
-    from fvitgrasp.sim.synthetic import SyntheticConfig, generate_dataset
+    from fvitgrasp.sim.synthetic import SyntheticConfig, generate_dataset, manifest_name, parse_shard
 
     if args.trials:
         raise ValueError("give either --generate-dataset DIR or --trials N, not both")
+    shard = parse_shard(args.shard)
     base = _scenario(args, objects[0], 0) if args.scenario is not None else None
-    config = SyntheticConfig(objects=tuple(objects), seed_offset=args.seed_offset, top_k=args.top_k,
+    config = SyntheticConfig(objects=tuple(objects), seed_offset=args.seed_offset,
+                             drop=args.drop or "whole-bin", max_positives=args.max_positives,
                              n_negatives=args.n_negatives, camera_jitter=args.camera_jitter,
-                             base_scenario=base)
-    manifest = generate_dataset(args.generate_dataset, args.n_scenes, config, first_scene=args.first_scene)
+                             n_looks=args.n_looks, base_scenario=base)
+    manifest = generate_dataset(args.generate_dataset, args.n_scenes, config, first_scene=args.first_scene,
+                                workers=args.workers, shard=shard)
     stems = [f"pcd{i:04d}" for i in range(args.first_scene, args.first_scene + args.n_scenes)]
     rows = [manifest["scenes"][s] for s in stems if s in manifest["scenes"]]
     written = [r for r in rows if "skipped" not in r]
+    rate = manifest.get("last_run", {}).get("scenes_per_s")
     print(f"{len(written)} scenes written, {len(rows) - len(written)} skipped (no feasible grasp) "
           f"in {args.generate_dataset}; {sum(r['n_positives'] for r in written)} positive and "
-          f"{sum(r['n_negatives'] for r in written)} negative rectangles; see manifest.json")
+          f"{sum(r['n_negatives'] for r in written)} negative rectangles"
+          + (f"; {rate} scenes/s with {args.workers} worker(s)" if rate else "")
+          + f"; see {manifest_name(shard)}")
     return 0
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from fvitgrasp.training.config import HEAD_TYPES, LOSSES, SPLIT_MODES, AugmentConfig, TrainConfig
+from fvitgrasp.training.config import HEAD_TYPES, LOSSES, POSITIVE_MODES, SPLIT_MODES, AugmentConfig, TrainConfig
 
 DESCRIPTION = """\
 Train a grasp-rectangle detector (FViT-Grasp: LITv2 backbone + regression head) on a dataset
@@ -65,7 +65,8 @@ def register(subparsers) -> None:
                    "backbone (default: train from scratch)")
     g = p.add_argument_group("protocol")
     g.add_argument("--split", choices=SPLIT_MODES, default=defaults.split,
-                   help=f"cross-validation split: image-wise or object-wise (default: {defaults.split})")
+                   help="cross-validation split: image-wise, object-wise, or all (every scene trains, "
+                   f"no test fold: the test set is another folder) (default: {defaults.split})")
     g.add_argument("--fold", type=_fold, default=defaults.fold,
                    help=f"held-out fold index, or 'all' to train every fold (default: {defaults.fold})")
     g.add_argument("--folds", type=int, default=defaults.folds,
@@ -79,9 +80,13 @@ def register(subparsers) -> None:
     g.add_argument("--object-ids", default=None, metavar="PATH",
                    help="Cornell object-id table for --split object (default: contiguous "
                    "blocks of scenes stand in for objects)")
-    g.add_argument("--positive", choices=("random", "first"), default=defaults.positive,
-                   help="which positive rectangle a training image yields: a random one per "
-                   f"epoch (Cornell protocol) or always the first (default: {defaults.positive})")
+    g.add_argument("--positive", choices=POSITIVE_MODES, default=defaults.positive,
+                   help="which positive rectangle the loss uses: a random one per image per epoch "
+                   "(Cornell protocol), the one nearest to the prediction (scenes with many valid "
+                   f"grasps, e.g. synthetic ones), or always the first (default: {defaults.positive})")
+    g.add_argument("--colour-jitter", type=float, default=aug.colour_jitter,
+                   help="random brightness / contrast / saturation factors in [1-j, 1+j] and hue in "
+                   f"[-j/4, j/4] (default: {aug.colour_jitter:g}, off)")
     g.add_argument("--no-augment", action="store_true",
                    help="train on the deterministic centre crop (default: random rotation, "
                    f"translation, zoom: +-{aug.max_rotation_deg:g} deg, "
@@ -147,7 +152,7 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         val_fraction=args.val_fraction,
         object_ids=args.object_ids,
         positive=args.positive,
-        augment=AugmentConfig(enabled=not args.no_augment),
+        augment=AugmentConfig(enabled=not args.no_augment, colour_jitter=args.colour_jitter),
         img_size=args.img_size,
         crop_size=args.crop_size,
         pretrained=args.pretrained,

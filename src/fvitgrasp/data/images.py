@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ImageReadError", "read_rgb"]
+__all__ = ["ImageReadError", "read_mask", "read_rgb"]
 
 
 class ImageReadError(ValueError):
@@ -34,3 +34,20 @@ def read_rgb(path: str | Path) -> np.ndarray:
             return np.asarray(image.convert("RGB"), dtype=np.uint8).copy()
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise ImageReadError(f"{path}: cannot read image (not a readable image file: {exc})") from None
+
+
+def read_mask(path: str | Path) -> np.ndarray:
+    """A mask image (any non-zero pixel is in the mask) as ``(H, W)`` bool.
+
+    Raises like :func:`read_rgb`, naming the path.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: mask file not found")
+    try:
+        with Image.open(path) as image:
+            return np.asarray(image.convert("L")) > 0
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise ImageReadError(f"{path}: cannot read mask image ({exc})") from None

@@ -59,6 +59,56 @@ def score_scene(pred, positives) -> dict[str, Any]:
     }
 
 
+def object_mask_path(scene) -> Path:
+    """Where a synthetic scene keeps its object mask: ``pcdXXXXmask.png`` beside its RGB."""
+    rgb = Path(scene.rgb_path)
+    return rgb.with_name(rgb.name[: -len("r.png")] + "mask.png")
+
+
+def centre_on_object(pred, mask: np.ndarray) -> bool:
+    """Whether the predicted rectangle's centre pixel is one of the object's pixels."""
+    H, W = mask.shape
+    u, v = (int(round(c)) for c in np.asarray(pred.array[0, :2], dtype=float))
+    return bool(0 <= u < W and 0 <= v < H and mask[v, u])
+
+
+def _scene_objects(dataset_root: Path) -> dict[str, str]:
+    """{scene id: object name} from a synthetic dataset's manifest (empty without one)."""
+    import json
+
+    path = Path(dataset_root) / "manifest.json"
+    if not path.is_file():
+        return {}
+    try:
+        scenes = json.loads(path.read_text()).get("scenes", {})
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise ValueError(f"{path}: not a synthetic dataset manifest ({exc})") from None
+    return {stem: info["object"] for stem, info in scenes.items() if isinstance(info, dict) and "object" in info}
+
+
+def domain_summary(images: list[dict[str, Any]]) -> dict[str, Any]:
+    """``centre_on_object`` (fraction of the images that have a mask) and a ``per_object``
+    table {object: n_images, accuracy, centre_on_object} for synthetic (Drake) scenes."""
+    out: dict[str, Any] = {}
+    masked = [r for r in images if "centre_on_object" in r]
+    if masked:
+        out["centre_on_object"] = float(np.mean([r["centre_on_object"] for r in masked]))
+    by_object: dict[str, list[dict[str, Any]]] = {}
+    for r in images:
+        if "object" in r:
+            by_object.setdefault(r["object"], []).append(r)
+    if by_object:
+        table = {}
+        for name, rows in sorted(by_object.items()):
+            row = {"n_images": len(rows), "accuracy": float(np.mean([r["success"] for r in rows]))}
+            on = [r["centre_on_object"] for r in rows if "centre_on_object" in r]
+            if on:
+                row["centre_on_object"] = float(np.mean(on))
+            table[name] = row
+        out["per_object"] = table
+    return out
+
+
 def _fold_checkpoints(checkpoint: str | Path | Sequence[str | Path]) -> list[Path]:
     if isinstance(checkpoint, (str, Path)):
         path = Path(checkpoint)
@@ -91,17 +141,27 @@ def _evaluate_one(
     batch_size: int,
     progress: bool,
     description: str,
+    objects: dict[str, str] | None = None,
 ) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
+    from fvitgrasp.data.images import read_mask
+
+    objects = objects or {}
     results: list[dict[str, Any]] = []
     bar = tqdm(total=len(indices), desc=description, unit="img", disable=not progress)
     for start in range(0, len(indices), batch_size):
         chunk = [dataset[int(i)] for i in indices[start:start + batch_size]]
         preds = detector.predict_batch([s.load_rgb() for s in chunk], batch_size=batch_size)
         for scene, pred in zip(chunk, preds):
-            results.append({"scene_id": scene.scene_id, "predicted": pred.array[0].tolist(),
-                            **score_scene(pred, scene.positives)})
+            row = {"scene_id": scene.scene_id, "predicted": pred.array[0].tolist(),
+                   **score_scene(pred, scene.positives)}
+            mask_path = object_mask_path(scene)
+            if mask_path.is_file():
+                row["centre_on_object"] = centre_on_object(pred, read_mask(mask_path))
+            if scene.scene_id in objects:
+                row["object"] = objects[scene.scene_id]
+            results.append(row)
         bar.update(len(chunk))
     bar.close()
     return results
@@ -152,6 +212,12 @@ def evaluate(
     ``fold``, ``predicted`` (cx, cy, theta, w, h in scene pixels), ``success``,
     ``best_iou``, ``angle_diff_deg`` (smallest to any positive),
     ``angle_diff_deg_at_best_iou``), thresholds, ``figures`` and ``warnings``.
+
+    On a synthetic (Drake) dataset, whose scenes carry an object mask and whose manifest
+    names each scene's object, each image also gets ``centre_on_object`` (the predicted
+    centre's pixel is an object pixel) and ``object``, and the report a fraction
+    ``centre_on_object`` and a ``per_object`` table (``n_images``, ``accuracy``,
+    ``centre_on_object``).
     """
     from fvitgrasp.data.cornell import CornellDataset
     from fvitgrasp.inference import GraspDetector
@@ -184,6 +250,7 @@ def evaluate(
         elif recorded:
             missing_table = recorded
     dataset = CornellDataset(dataset_root, object_ids_path=object_ids)
+    scene_objects = _scene_objects(Path(dataset_root))
     report_warnings: list[str] = []
     if missing_table is not None:
         report_warnings.append(
@@ -250,7 +317,8 @@ def evaluate(
             if resolved_split is None:
                 resolved_split = mode
         results = _evaluate_one(detector, dataset, indices, batch_size, progress,
-                                f"evaluate fold {fold_id}" if fold_id is not None else "evaluate")
+                                f"evaluate fold {fold_id}" if fold_id is not None else "evaluate",
+                                scene_objects)
         n_ok = sum(r["success"] for r in results)
         for r in results:
             r["fold"] = fold_id
@@ -279,6 +347,7 @@ def evaluate(
         "n_success": int(sum(r["success"] for r in all_images)),
         "iou_threshold": IOU_THRESHOLD,
         "angle_threshold_deg": ANGLE_THRESHOLD_DEG,
+        **domain_summary(all_images),
         "folds": fold_reports,
         "images": all_images,
         "figures": figures,

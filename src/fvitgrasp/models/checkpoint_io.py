@@ -1,12 +1,14 @@
-"""Project checkpoints: ``x.safetensors`` (weights) + ``x.json`` (config and metadata).
+"""Project checkpoints: ``x.safetensors`` (weights *and* config) + ``x.json`` (a readable copy).
 
-No pickled code: the weights are a safetensors file, the JSON sidecar holds
-``{"format", "version", "model_config", "metadata", "weights_file", "weights_sha256"}``.
-Both files are written atomically (temporary file in the same folder, then
-``os.replace``), the weights first, so a crash never leaves a sidecar pointing at a
-half-written file; the SHA-256 in the sidecar catches a pair that does not belong
-together. Loading rebuilds the model from the config and loads strictly; any
-difference is reported with the missing, unexpected and mis-shaped key names.
+No pickled code. The safetensors file is the checkpoint: its header's metadata holds the
+config record ``{"format", "version", "model_config", "metadata"}`` as JSON (key
+``fvitgrasp``), so one atomic rename publishes weights and config together and a kill can
+never leave a half pair. The JSON beside it is a copy of that record plus
+``weights_file`` / ``weights_sha256``, for people and tools that read JSON; it is written
+after the weights and never needed to load. Version-1 checkpoints (config only in the
+JSON) still load, and then the JSON's SHA-256 must be present and match. Loading rebuilds
+the model from the config and loads strictly; any difference is reported with the
+missing, unexpected and mis-shaped key names.
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ from fvitgrasp.models.registry import GraspModel, ModelConfig, create_model_from
 __all__ = ["save_checkpoint", "load_checkpoint", "load_weights_into", "read_sidecar", "checkpoint_paths"]
 
 FORMAT = "fvitgrasp-checkpoint"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
+HEADER_KEY = "fvitgrasp"
 
 
 def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
@@ -52,16 +56,11 @@ def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any
         raise ValueError(f"checkpoint metadata must be JSON-serialisable; offending keys: {bad} ({exc})") from exc
     weights_path, sidecar_path = checkpoint_paths(path)
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
-    blob = save(tensors, metadata={"format": FORMAT, "model": model.config.name})
-    write_bytes_atomic(weights_path, blob)
-    sidecar = {
-        "format": FORMAT,
-        "version": VERSION,
-        "model_config": model.config.to_dict(),
-        "metadata": metadata,
-        "weights_file": weights_path.name,
-        "weights_sha256": hashlib.sha256(blob).hexdigest(),
-    }
+    record = {"format": FORMAT, "version": VERSION, "model_config": model.config.to_dict(), "metadata": metadata}
+    blob = save(tensors, metadata={"format": FORMAT, "model": model.config.name,
+                                   HEADER_KEY: json.dumps(record, sort_keys=True)})
+    write_bytes_atomic(weights_path, blob)  # the checkpoint, complete
+    sidecar = {**record, "weights_file": weights_path.name, "weights_sha256": hashlib.sha256(blob).hexdigest()}
     write_bytes_atomic(sidecar_path, (json.dumps(sidecar, indent=2, sort_keys=True) + "\n").encode())
     return weights_path
 
@@ -74,26 +73,67 @@ def _json_ok(value: Any) -> bool:
         return False
 
 
+def _header_record(weights_path: Path) -> dict[str, Any] | None:
+    """The config record embedded in a version-2 safetensors header (None in version 1)."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(weights_path), framework="pt") as f:
+            header = f.metadata() or {}
+    except Exception as exc:  # safetensors raises its own error types
+        raise ValueError(f"{weights_path}: not a valid safetensors file ({exc})") from None
+    text = header.get(HEADER_KEY)
+    if text is None:
+        return None
+    try:
+        record = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{weights_path}: the config in its header is not valid JSON ({exc.msg})") from None
+    if not isinstance(record, dict):
+        raise ValueError(f"{weights_path}: the config in its header is not a JSON object")
+    return record
+
+
+def _check_record(raw: Any, where: Path) -> tuple[ModelConfig, dict[str, Any]]:
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise ValueError(f"{where}: not a fvitgrasp checkpoint config (format {raw.get('format') if isinstance(raw, dict) else None!r}, expected {FORMAT!r})")
+    if raw.get("version") not in READABLE_VERSIONS:
+        raise ValueError(f"{where}: checkpoint version {raw.get('version')!r}, this fvitgrasp reads versions {READABLE_VERSIONS}")
+    if "model_config" not in raw:
+        raise ValueError(f"{where}: missing key 'model_config'")
+    try:
+        config = ModelConfig.from_dict(raw["model_config"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: bad 'model_config': {exc}") from exc
+    metadata = raw.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise ValueError(f"{where}: 'metadata' must be a JSON object, found {type(metadata).__name__}")
+    return config, dict(metadata)
+
+
 def read_sidecar(path: str | Path) -> tuple[ModelConfig, dict[str, Any], dict[str, Any]]:
-    """``(config, metadata, raw sidecar)`` from a checkpoint's JSON, with clear errors."""
-    _, sidecar_path = checkpoint_paths(path)
+    """``(config, metadata, raw record)`` of a checkpoint, with clear errors.
+
+    From the safetensors header when it carries the config (version 2), else from the
+    JSON beside it (version 1).
+    """
+    weights_path, sidecar_path = checkpoint_paths(path)
+    if weights_path.is_file():
+        record = _header_record(weights_path)
+        if record is not None:
+            config, metadata = _check_record(record, weights_path)
+            return config, metadata, record
     if not sidecar_path.is_file():
-        raise FileNotFoundError(f"checkpoint config not found: {sidecar_path} (expected beside the .safetensors file)")
+        if not weights_path.is_file():
+            raise FileNotFoundError(f"checkpoint not found: {weights_path}")
+        raise FileNotFoundError(f"checkpoint config not found: {weights_path} carries none in its header "
+                                f"(an older checkpoint) and {sidecar_path} is missing")
     try:
         raw = json.loads(sidecar_path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{sidecar_path}: invalid JSON at line {exc.lineno}: {exc.msg}") from exc
-    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-        raise ValueError(f"{sidecar_path}: not a fvitgrasp checkpoint config (format {raw.get('format') if isinstance(raw, dict) else None!r}, expected {FORMAT!r})")
-    if raw.get("version") != VERSION:
-        raise ValueError(f"{sidecar_path}: checkpoint version {raw.get('version')!r}, this fvitgrasp reads version {VERSION}")
-    if "model_config" not in raw:
-        raise ValueError(f"{sidecar_path}: missing key 'model_config'")
-    try:
-        config = ModelConfig.from_dict(raw["model_config"])
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{sidecar_path}: bad 'model_config': {exc}") from exc
-    return config, dict(raw.get("metadata", {})), raw
+    config, metadata = _check_record(raw, sidecar_path)
+    return config, metadata, raw
 
 
 def _read_weights(weights_path: Path, map_location: str | torch.device, expected_sha256: str | None) -> dict[str, torch.Tensor]:
@@ -119,8 +159,17 @@ def load_weights_into(model: nn.Module, path: str | Path, map_location: str | to
     """
     weights_path, sidecar_path = checkpoint_paths(path)
     sha = None
-    if sidecar_path.is_file():
-        sha = json.loads(sidecar_path.read_text()).get("weights_sha256")
+    if weights_path.is_file() and _header_record(weights_path) is None:
+        # version 1: the config lives in the JSON, so the pair must be proven to belong together
+        if not sidecar_path.is_file():
+            raise FileNotFoundError(f"checkpoint config not found: {sidecar_path} (expected beside {weights_path.name})")
+        try:
+            sha = json.loads(sidecar_path.read_text()).get("weights_sha256")
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{sidecar_path}: invalid JSON at line {exc.lineno}: {exc.msg}") from exc
+        if not isinstance(sha, str):
+            raise ValueError(f"{sidecar_path}: no 'weights_sha256', so {weights_path.name} cannot be verified "
+                             "against this config; re-export the checkpoint")
     state = _read_weights(weights_path, map_location, sha)
     own = model.state_dict()
     missing = sorted(set(own) - set(state))

@@ -13,6 +13,8 @@ Registered names:
 ``fvit_grasp_b``    LITv2-B (128-256-512-1024, depths 2-2-18-2, heads 4-8-16-32).
 ``fvit_grasp_tiny`` The official tiny test structure (32-64-128-256, depths 1-1-2-1,
                     heads 1-2-4-8) with a small head (64, 32), 64x64 input: for tests.
+``fvit_grasp_xs``   A narrow, shallow LITv2 (48-96-192-384, depths 1-1-3-1, heads 1-2-4-8) with
+                    a (1024, 512) head: trains on a 2-core CPU (the shipped ``drake-bin``).
 ``resnet50``        torchvision ResNet-50 (``weights=None``, no downloads), its ``fc``
                     removed, the same paper head on its 2048-d pooled feature: the baseline.
 ==================  =====================================================================
@@ -170,6 +172,11 @@ _CONFIGS: dict[str, ModelConfig] = {
     "fvit_grasp_tiny": ModelConfig(
         name="fvit_grasp_tiny", embed_dim=32, depths=(1, 1, 2, 1), num_heads=(1, 2, 4, 8),
         drop_path_rate=0.0, head_hidden=(64, 32), img_size=(64, 64),
+    ),
+    # a narrow LITv2 (half of S's width, shallower) for CPU training on the simulated domain
+    "fvit_grasp_xs": ModelConfig(
+        name="fvit_grasp_xs", embed_dim=48, depths=(1, 1, 3, 1), num_heads=(1, 2, 4, 8),
+        drop_path_rate=0.0, head_hidden=(1024, 512),
     ),
     "resnet50": ModelConfig(name="resnet50", backbone="resnet50", drop_path_rate=0.0),
 }

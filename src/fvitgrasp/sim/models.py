@@ -35,29 +35,36 @@ class ObjectModel:
     """One graspable object of the catalogue.
 
     ``body`` is the name of its single link (the free body whose pose the episode tracks);
-    ``half_extent`` is half the longest side of its collision shape in metres, used to keep
-    random drops inside the bin.
+    ``half_extent`` (m) is the largest distance of its collision shape from the body origin
+    along any body axis: it sets a drop's height above the floor. ``half_size`` (m, per
+    body axis) bounds the collision shape about the body origin (the SDF's ``<collision>``
+    box, offset included; a cylinder's radius twice, then half its length): a whole-bin drop
+    rotates it to find the object's footprint, so that the object starts inside the bin
+    however close to a wall it is dropped.
     """
 
     name: str
     url: str
     body: str
     half_extent: float
+    half_size: tuple[float, float, float]
 
 
-def _ycb(name: str, body: str, half_extent: float) -> ObjectModel:
-    return ObjectModel(name, f"package://drake_models/ycb/{name}.sdf", body, half_extent)
+def _ycb(name: str, body: str, half_extent: float, half_size: tuple[float, float, float]) -> ObjectModel:
+    return ObjectModel(name, f"package://drake_models/ycb/{name}.sdf", body, half_extent, half_size)
 
 
 OBJECTS: dict[str, ObjectModel] = {
     o.name: o
     for o in (
-        _ycb("003_cracker_box", "base_link_cracker", 0.104),
-        _ycb("004_sugar_box", "base_link_sugar", 0.086),
-        _ycb("005_tomato_soup_can", "base_link_soup", 0.051),
-        _ycb("006_mustard_bottle", "base_link_mustard", 0.096),
-        _ycb("009_gelatin_box", "base_link_gelatin", 0.042),
-        _ycb("010_potted_meat_can", "base_link_meat", 0.048),
+        # half sizes from the collision shapes of drake_models/ycb/*.sdf (the mustard
+        # bottle's box sits 15 mm off its body origin along y, the can's cylinder lies along y)
+        _ycb("003_cracker_box", "base_link_cracker", 0.104, (0.079, 0.1037, 0.0329)),
+        _ycb("004_sugar_box", "base_link_sugar", 0.086, (0.04335, 0.08515, 0.01955)),
+        _ycb("005_tomato_soup_can", "base_link_soup", 0.051, (0.03185, 0.04995, 0.03185)),  # axis along body y
+        _ycb("006_mustard_bottle", "base_link_mustard", 0.096, (0.045, 0.09515, 0.0261)),
+        _ycb("009_gelatin_box", "base_link_gelatin", 0.042, (0.0416, 0.03355, 0.012)),
+        _ycb("010_potted_meat_can", "base_link_meat", 0.048, (0.0478, 0.03875, 0.0258)),
     )
 }
 """The six YCB objects of Drake's ``drake_models/ycb`` package, by name."""

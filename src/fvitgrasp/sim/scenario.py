@@ -105,15 +105,40 @@ class CameraSpec:
         return 0.5 * self.height / np.tan(0.5 * np.deg2rad(self.fov_y_deg))
 
 
+DROP_DISTRIBUTIONS = ("centre", "whole-bin")
+
+
 @dataclass
 class DropSpec:
-    """Random drop of the object above the first bin: uniform random rotation, centre within
-    ``xy_range`` (m, +-) of the bin centre and ``height`` above its floor, then ``settle_time``
-    seconds of simulation so it comes to rest."""
+    """Random drop of the object above the first bin, then ``settle_time`` seconds of
+    simulation so it comes to rest. The rotation is uniformly random; the object's lowest
+    point starts ``height`` above the floor (the centre sits ``half_extent`` higher).
+
+    ``distribution`` says where the centre starts, in the bin's frame:
+
+    - ``"centre"``: within ``xy_range`` (m, +-) of the bin centre (the first release's drops,
+      kept so that figures measured on them can be remade);
+    - ``"whole-bin"``: uniform over every position at which the rotated object's footprint
+      (its collision box turned by the drawn rotation) fits inside the bin's interior with
+      ``wall_clearance`` (m) to spare, so objects land against walls and in corners as well.
+    """
 
     height: float = 0.15
     xy_range: float = 0.06
     settle_time: float = 1.5
+    distribution: str = "centre"
+    wall_clearance: float = 0.005
+
+    def __post_init__(self) -> None:
+        if self.distribution not in DROP_DISTRIBUTIONS:
+            raise ScenarioError(f"drop.distribution must be one of {DROP_DISTRIBUTIONS}, "
+                                f"found {self.distribution!r}")
+        for name in ("height", "xy_range", "wall_clearance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ScenarioError(f"drop.{name} must be a finite number >= 0 m, found {value}")
+        if not (np.isfinite(self.settle_time) and self.settle_time > 0):
+            raise ScenarioError(f"drop.settle_time must be > 0 s, found {self.settle_time}")
 
 
 @dataclass

@@ -82,7 +82,7 @@ def _plant_config(scenario: Scenario):
 
 
 def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
-              with_robot: bool = True, with_object: bool = True) -> SceneHandles:
+              with_robot: bool = True, with_object: bool = True, ground_rgba=None) -> SceneHandles:
     """Add plant + scene graph with robot, gripper, bins and the object to ``builder``.
 
     The plant is finalized. The object is a free body whose *default* pose is ``X_WO``
@@ -106,7 +106,10 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa),
                          plant.GetFrameByName("body", wsg), X_7G())
 
-    add_ground(plant)
+    if ground_rgba is None:
+        add_ground(plant)
+    else:
+        add_ground(plant, rgba=ground_rgba)
     bins = {}
     for spec in scenario.bins:
         parser.SetAutoRenaming(True)
@@ -128,9 +131,9 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
     return SceneHandles(plant, scene_graph, iiwa, wsg, bins, object_instance, body)
 
 
-def add_ground(plant, size: float = 4.0, thickness: float = 0.1) -> None:
+def add_ground(plant, size: float = 4.0, thickness: float = 0.1, rgba=(0.55, 0.55, 0.5, 1.0)) -> None:
     """A floor at z_W = 0 (the bins stand on it), so a dropped object lands instead of falling
-    for ever."""
+    for ever; ``rgba`` is its colour."""
     from pydrake.geometry import Box
     from pydrake.math import RigidTransform
     from pydrake.multibody.plant import CoulombFriction
@@ -139,7 +142,7 @@ def add_ground(plant, size: float = 4.0, thickness: float = 0.1) -> None:
     shape = Box(size, size, thickness)
     world = plant.world_body()
     plant.RegisterCollisionGeometry(world, X, shape, "ground", CoulombFriction(1.0, 1.0))
-    plant.RegisterVisualGeometry(world, X, shape, "ground", np.array([0.55, 0.55, 0.5, 1.0]))
+    plant.RegisterVisualGeometry(world, X, shape, "ground", np.asarray(rgba, dtype=float))
 
 
 def add_renderer(scene_graph, name: str = "vtk", params=None) -> str:
@@ -194,7 +197,12 @@ def add_cameras(builder, scene_graph, specs: list[CameraSpec], render_params=Non
 
 
 def random_drop_pose(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
-    """X_WO above the first bin: uniform random rotation, centre within the drop range."""
+    """X_WO above the first bin: uniform random rotation, centre drawn by the scenario's drop
+    distribution (see :class:`~fvitgrasp.sim.scenario.DropSpec`).
+
+    The draws are made in the same order for both distributions (rotation, then x, y), so a
+    ``"centre"`` drop is the first release's drop for the same seed.
+    """
     src = scenario.bins[0]
     X_WB = src.X_WB()
     q = rng.normal(size=4)
@@ -205,9 +213,17 @@ def random_drop_pose(scenario: Scenario, rng: np.random.Generator) -> np.ndarray
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
-    r = scenario.drop.xy_range
-    p_B = np.array([rng.uniform(-r, r), rng.uniform(-r, r),
-                    src.floor_height + scenario.drop.height + get_object(scenario.object).half_extent])
+    obj = get_object(scenario.object)
+    drop = scenario.drop
+    if drop.distribution == "whole-bin":
+        R_BO = X_WB[:3, :3].T @ R
+        footprint = np.abs(R_BO) @ np.asarray(obj.half_size)  # half extents of the AABB in B
+        free = np.maximum(np.asarray(src.inner_size[:2]) / 2 - footprint[:2] - drop.wall_clearance, 0.0)
+        xy = rng.uniform(-free, free)
+    else:
+        r = drop.xy_range
+        xy = np.array([rng.uniform(-r, r), rng.uniform(-r, r)])
+    p_B = np.array([xy[0], xy[1], src.floor_height + drop.height + obj.half_extent])
     X = np.eye(4)
     X[:3, :3] = R
     X[:3, 3] = X_WB[:3, :3] @ p_B + X_WB[:3, 3]
@@ -237,15 +253,16 @@ def settle_object(scenario: Scenario) -> np.ndarray:
 
 
 def build_scene_diagram(scenario: Scenario, X_WO: np.ndarray, *, with_robot: bool = True,
-                        include_picture: bool = True, render_params=None):
+                        include_picture: bool = True, render_params=None, ground_rgba=None):
     """A diagram of the scene and its cameras only (no controllers): for rendering datasets.
 
-    Returns (diagram, handles, {camera name: sensor}).
+    ``render_params`` (``RenderEngineVtkParams``: lights) and ``ground_rgba`` (the floor's
+    colour) vary the look. Returns (diagram, handles, {camera name: sensor}).
     """
     from pydrake.systems.framework import DiagramBuilder
 
     builder = DiagramBuilder()
-    handles = add_scene(builder, scenario, X_WO=X_WO, with_robot=with_robot)
+    handles = add_scene(builder, scenario, X_WO=X_WO, with_robot=with_robot, ground_rgba=ground_rgba)
     sensors = add_cameras(builder, handles.scene_graph, camera_specs(scenario, include_picture),
                           render_params)
     return builder.Build(), handles, sensors

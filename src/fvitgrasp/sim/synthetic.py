@@ -10,9 +10,12 @@ Files per scene ``pcdXXXX`` (what :class:`fvitgrasp.data.CornellDataset` reads u
 
 - ``pcdXXXXr.png``: RGB, 640x480 uint8;
 - ``pcdXXXXd.tiff``: float32 z-depth in metres (Drake's ``inf`` for "too far" kept as is);
-- ``pcdXXXXcpos.txt``: the top-``K`` feasible grasps, 4 lines ``x y`` per rectangle;
+- ``pcdXXXXcpos.txt``: the distinct feasible grasps (near-duplicates in centre and angle
+  dropped, at most ``max_positives``), best first, 4 lines ``x y`` per rectangle;
 - ``pcdXXXXcneg.txt``: a few rejected candidates (collide with the bins, approach from
-  below, or hold one visible face only); may be empty.
+  below, or hold one visible face only); may be empty;
+- ``pcdXXXXmask.png``: the object's pixels (255), those whose depth lifts into the bin's
+  interior: what ``fvitgrasp evaluate`` uses for "centre on the object".
 
 A rectangle is the projection of the jaw "footprint" at the grasp: centred between the pads
 (the middle of the contact pads along the approach, centred on the object along the
@@ -30,8 +33,10 @@ with the same arguments resumes, skipping scenes already written or skipped. The
 is written last: a scene whose ``r.png`` exists is complete.
 
 Scene ``i`` uses object ``objects[i % len(objects)]`` and drop seed
-``seed_offset + i // len(objects)``. The default ``seed_offset`` (1000) keeps the synthetic
-drops apart from the seeds 0-9 the simulated trials are measured on.
+``seed_offset + i // len(objects)``; everything random in it (drop, camera jitter, look,
+grasp sampling) derives from that seed and ``i``, so workers and shards write the same
+files as one process. The default ``seed_offset`` (1000) keeps the synthetic drops apart
+from the seeds the simulated trials are measured on.
 """
 
 from __future__ import annotations
@@ -59,31 +64,88 @@ class SyntheticConfig:
     """What to render and how to label it.
 
     ``objects``: YCB names cycled over the scenes (default all six); ``seed_offset``: drop
-    seed of the first round of objects; ``top_k``: positives per scene (best feasible
-    grasps by the search's ranking); ``n_negatives``: rejected candidates per scene;
-    ``jaw_margin`` (m): free opening drawn beside the object on each side;
-    ``camera_jitter`` (m): uniform +- perturbation of the camera position (the look-at
-    target moves by half of it), drawn per scene from the scene's seed; 0 keeps the
-    episodes' camera exactly.
+    seed of the first round of objects; ``drop``: the drop distribution (``"whole-bin"``:
+    anywhere on the bin floor, against walls and in corners; ``"centre"``: the first
+    release's +-6 cm, see :class:`~fvitgrasp.sim.scenario.DropSpec`).
+
+    Labels: ``max_positives`` caps the positives per scene; they are the feasible grasps in
+    the search's ranking order with near-duplicates dropped (a grasp whose rectangle centre
+    is within ``dedup_px`` pixels *and* whose angle is within ``dedup_deg`` of one already
+    kept), so an object seen from above gets the range of angles a person would label.
+    ``n_negatives``: rejected candidates per scene; ``jaw_margin`` (m): free opening drawn
+    beside the object on each side.
+
+    Domain randomisation (each drawn per scene from the scene's seed; 0 switches it off):
+    ``camera_jitter`` (m): uniform +- displacement of the camera position (the look-at
+    target moves by half of it); ``n_looks``: number of lighting / floor-colour set-ups
+    the scenes draw from (light direction within 50 degrees of vertical, intensity 0.6-1.4,
+    floor colour), each a fixed function of its index so every worker renders the same.
     """
 
     objects: tuple[str, ...] = ()
     seed_offset: int = 1000
-    top_k: int = 5
+    drop: str = "whole-bin"
+    max_positives: int = 24
+    dedup_px: float = 8.0
+    dedup_deg: float = 15.0
     n_negatives: int = 3
     jaw_margin: float = 0.01
     camera_jitter: float = 0.0
+    n_looks: int = 0
     base_scenario: Scenario | None = None
 
     def __post_init__(self) -> None:
-        if self.top_k < 1:
-            raise ValueError(f"top_k must be >= 1, found {self.top_k}")
-        if self.n_negatives < 0:
-            raise ValueError(f"n_negatives must be >= 0, found {self.n_negatives}")
-        if self.jaw_margin < 0:
-            raise ValueError(f"jaw_margin must be >= 0 m, found {self.jaw_margin}")
-        if self.camera_jitter < 0:
-            raise ValueError(f"camera_jitter must be >= 0 m, found {self.camera_jitter}")
+        from fvitgrasp.sim.scenario import DROP_DISTRIBUTIONS
+
+        checks = [
+            (self.drop in DROP_DISTRIBUTIONS, f"drop must be one of {DROP_DISTRIBUTIONS}, found {self.drop!r}"),
+            (self.max_positives >= 1, f"max_positives must be >= 1, found {self.max_positives}"),
+            (self.dedup_px >= 0, f"dedup_px must be >= 0, found {self.dedup_px}"),
+            (self.dedup_deg >= 0, f"dedup_deg must be >= 0, found {self.dedup_deg}"),
+            (self.n_negatives >= 0, f"n_negatives must be >= 0, found {self.n_negatives}"),
+            (self.jaw_margin >= 0, f"jaw_margin must be >= 0 m, found {self.jaw_margin}"),
+            (self.camera_jitter >= 0, f"camera_jitter must be >= 0 m, found {self.camera_jitter}"),
+            (self.n_looks >= 0, f"n_looks must be >= 0, found {self.n_looks}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    def record(self, objects: list[str]) -> dict:
+        """The settings that change the files, as stored in (and checked against) the manifest."""
+        rec = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "base_scenario"}
+        rec["objects"] = list(objects)
+        rec["base_scenario"] = None if self.base_scenario is None else self.base_scenario.to_dict()
+        return json.loads(json.dumps(rec))
+
+
+@dataclass(frozen=True)
+class SceneLook:
+    """One lighting / colour set-up: a directional light in world and the floor's colour."""
+
+    light_direction: tuple[float, float, float]
+    light_intensity: float
+    floor_rgba: tuple[float, float, float, float]
+
+    def render_params(self):
+        from pydrake.geometry import LightParameter, RenderEngineVtkParams
+
+        light = LightParameter(type="directional", frame="world", intensity=self.light_intensity,
+                               direction=np.asarray(self.light_direction))
+        # a weak headlight keeps faces turned away from the main light from going black
+        fill = LightParameter(type="directional", frame="camera", intensity=0.3)
+        return RenderEngineVtkParams(lights=[light, fill])
+
+
+def scene_look(index: int) -> SceneLook:
+    """Look number ``index``: a fixed function of the index (not of a worker or a run)."""
+    rng = np.random.default_rng([7919, int(index)])
+    tilt, azimuth = np.deg2rad(rng.uniform(0, 50)), rng.uniform(0, 2 * np.pi)
+    direction = (np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), -np.cos(tilt))
+    grey = rng.uniform(0.25, 0.8)
+    tint = rng.uniform(-0.1, 0.1, 3)
+    rgba = tuple(float(np.clip(grey + t, 0, 1)) for t in tint) + (1.0,)
+    return SceneLook(tuple(float(d) for d in direction), float(rng.uniform(0.6, 1.4)), rgba)
 
 
 @dataclass
@@ -96,6 +158,7 @@ class SceneLabels:
     negatives: np.ndarray          # (Q, 4, 2)
     X_WO: np.ndarray
     info: dict = field(default_factory=dict)
+    mask: np.ndarray | None = None  # (H, W) bool, the object's pixels
 
 
 def jaw_corners_W(X_WG: np.ndarray, width: np.ndarray, gripper: GripperSpec = WSG_50,
@@ -147,40 +210,85 @@ class _Scene:
     scenario: Scenario
 
 
-def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
-                 rng: np.random.Generator, diagrams: dict | None = None) -> SceneLabels:
-    """Drop the object (seeded by ``scenario.seed``), render the source bin's camera, search
-    grasps on its cloud and project the best feasible / some rejected ones into the image.
+def distinct_positives(corners: np.ndarray, dedup_px: float, dedup_deg: float, cap: int) -> np.ndarray:
+    """Indices (best first) of the rectangles kept: greedy over ``corners`` (K, 4, 2, in
+    ranking order), dropping one whose centre is within ``dedup_px`` *and* whose angle
+    (mod 180 degrees) is within ``dedup_deg`` of a kept one; at most ``cap``."""
+    from fvitgrasp.geometry.rects import GraspRects
 
-    ``diagrams`` (optional, {key: (diagram, handles)}) caches the scene diagram per object
-    and camera layout; the object's pose is set in a fresh context each time.
+    if len(corners) == 0:
+        return np.zeros(0, dtype=int)
+    r = GraspRects.from_corners(corners).array
+    kept: list[int] = []
+    for k in range(len(r)):
+        if kept:
+            d = np.linalg.norm(r[kept, :2] - r[k, :2], axis=1)
+            dth = np.abs((r[kept, 2] - r[k, 2] + np.pi / 2) % np.pi - np.pi / 2)
+            if np.any((d <= dedup_px) & (dth <= np.deg2rad(dedup_deg))):
+                continue
+        kept.append(k)
+        if len(kept) == cap:
+            break
+    return np.asarray(kept, dtype=int)
+
+
+def object_mask(obs) -> np.ndarray:
+    """(H, W) bool: the pixels whose depth lifts into the bin's cropped interior, i.e. the
+    object (the only thing in the bin) as the perception crop sees it."""
+    from fvitgrasp.geometry.camera import depth_to_points_C
+    from fvitgrasp.geometry.pointcloud import crop_box
+
+    H, W = obs.depth.shape
+    p_C, pixel = depth_to_points_C(obs.depth, obs.intrinsics, 0.0, np.inf)
+    inside = crop_box(transform_points(obs.X_WC, p_C), obs.crop_lo_W, obs.crop_hi_W)
+    mask = np.zeros(H * W, dtype=bool)
+    mask[pixel[inside]] = True
+    return mask.reshape(H, W)
+
+
+def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
+                 rng: np.random.Generator, diagrams: dict | None = None,
+                 look: SceneLook | None = None) -> SceneLabels:
+    """Drop the object (seeded by ``scenario.seed``), render the source bin's camera, search
+    grasps on its cloud and project the distinct feasible / some rejected ones into the image.
+
+    ``diagrams`` (optional, {key: (diagram, handles, sensors)}) caches the scene diagram
+    per object and look; the object's pose (and the camera's, which may be jittered) is set
+    in a fresh context each time.
     """
     from fvitgrasp.sim import perception
     from fvitgrasp.sim.grasping import search_grasps
     from fvitgrasp.sim.station import build_scene_diagram, rigid_transform, settle_object
 
     X_WO = settle_object(scenario)
-    key = json.dumps([scenario.object, [dataclasses.asdict(c) for c in scenario.cameras]], sort_keys=True)
+    key = json.dumps([scenario.object, None if look is None else dataclasses.asdict(look)], sort_keys=True)
     if diagrams is not None and key in diagrams:
-        diagram, handles = diagrams[key]
+        diagram, handles, sensors = diagrams[key]
     else:
-        diagram, handles, _ = build_scene_diagram(scenario, X_WO, with_robot=True, include_picture=False)
+        diagram, handles, sensors = build_scene_diagram(
+            scenario, X_WO, with_robot=True, include_picture=False,
+            render_params=None if look is None else look.render_params(),
+            ground_rgba=None if look is None else look.floor_rgba)
         if diagrams is not None:
-            diagrams[key] = (diagram, handles)
+            diagrams[key] = (diagram, handles, sensors)
     context = diagram.CreateDefaultContext()
     handles.plant.SetFreeBodyPose(handles.plant.GetMyMutableContextFromRoot(context),
                                   handles.object_body, rigid_transform(X_WO))
+    for cam in scenario.cameras:  # the scenario's (maybe jittered) camera poses
+        sensor = sensors[cam.name]
+        sensor.SetX_PB(sensor.GetMyMutableContextFromRoot(context), rigid_transform(cam.X_WC()))
     source = scenario.bins[0].name
     obs = perception.observe_bin(_Scene(diagram, scenario), context, source)
     info = {"object": scenario.object, "seed": scenario.seed, "n_cloud_points": int(len(obs.p_W)),
             "camera": obs.camera_name}
     empty = np.zeros((0, 4, 2))
+    mask = object_mask(obs)
     if len(obs.p_W) < 30:
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
-        return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info)
+        return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
     found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker)
     g = found.grasps
-    pos_idx = found.order[: config.top_k]
+    pos_idx = found.order
     neg_idx = np.flatnonzero(~found.feasible)[: config.n_negatives] if len(g) else np.zeros(0, int)
     pos = grasp_rect_corners(g.X_WG[pos_idx], g.width[pos_idx], obs.intrinsics, obs.X_WC,
                              jaw_margin=config.jaw_margin) if len(pos_idx) else empty
@@ -194,11 +302,12 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
             & (c[..., 1] >= 0).all(1) & (c[..., 1] <= H - 1).all(1)
 
     pos, neg = pos[_ok(pos)], neg[_ok(neg)]
+    pos = pos[distinct_positives(pos, config.dedup_px, config.dedup_deg, config.max_positives)]
     info.update(n_candidates=int(len(g)), n_feasible=int(found.feasible.sum()),
                 n_positives=int(len(pos)), n_negatives=int(len(neg)))
     if len(pos) == 0:
         info["skipped"] = found.reason or "no feasible grasp projects inside the image"
-    return SceneLabels(obs.rgb, obs.depth, pos, neg, X_WO, info)
+    return SceneLabels(obs.rgb, obs.depth, pos, neg, X_WO, info, mask)
 
 
 def _write_rects(path: Path, corners: np.ndarray) -> None:
@@ -213,6 +322,9 @@ def _write_scene(out: Path, stem: str, labels: SceneLabels) -> None:
 
     with atomic_output(out / f"{stem}d.tiff") as tmp:
         tifffile.imwrite(tmp, np.asarray(labels.depth, dtype=np.float32))
+    if labels.mask is not None:
+        with atomic_output(out / f"{stem}mask.png") as tmp:
+            Image.fromarray(np.asarray(labels.mask, dtype=np.uint8) * 255).save(tmp, format="PNG")
     _write_rects(out / f"{stem}cneg.txt", labels.negatives)
     _write_rects(out / f"{stem}cpos.txt", labels.positives)
     with atomic_output(out / f"{stem}r.png") as tmp:  # last: its presence marks a complete scene
@@ -231,78 +343,178 @@ def _load_manifest(path: Path) -> dict:
     return data
 
 
-def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig | None = None,
-                     first_scene: int = 0, progress: bool = True) -> dict:
-    """Render scenes ``first_scene .. first_scene + n_scenes - 1`` into ``out_dir``.
+def parse_shard(spec: str | None) -> tuple[int, int]:
+    """``"i/K"`` -> (i, K): shard i (0-based) of K. ``None`` -> (0, 1), everything."""
+    if spec is None:
+        return 0, 1
+    parts = str(spec).split("/")
+    try:
+        i, k = (int(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--shard {spec!r}: expected i/K with integers 0 <= i < K, e.g. 0/4") from None
+    if not (k >= 1 and 0 <= i < k):
+        raise ValueError(f"--shard {spec!r}: expected i/K with 0 <= i < K (shards are numbered from 0), "
+                         f"e.g. 0/{max(k, 2)} .. {max(k, 2) - 1}/{max(k, 2)}")
+    return i, k
 
-    Resumes: scenes already complete (``r.png`` present) or recorded as skipped in the
-    manifest are not rendered again. Returns the manifest (also written as
-    ``out_dir/manifest.json``): ``config``, and ``scenes`` {``"pcdXXXX"``: info}.
-    """
-    import pydrake.all  # noqa: F401  (before _quiet_drake: importing pydrake resets its logger)
+
+def manifest_name(shard: tuple[int, int] = (0, 1)) -> str:
+    """``manifest.json``, or ``manifest.shard-i-of-K.json`` for shard i of K: K shards can
+    write into one folder (a cluster's shared file system) without touching each other's
+    files; :func:`merge_shards` joins their manifests."""
+    i, k = shard
+    return MANIFEST if k == 1 else f"manifest.shard-{i}-of-{k}.json"
+
+
+def scene_plan(config: SyntheticConfig, objects: list[str], index: int) -> tuple[str, int]:
+    """(object, drop seed) of scene ``index``: the same whatever the workers or shards."""
+    return objects[index % len(objects)], config.seed_offset + index // len(objects)
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(config: SyntheticConfig, objects: list[str], out: str) -> None:
+    import pydrake.all  # noqa: F401
 
     from fvitgrasp.sim.episode import _quiet_drake
+
+    _quiet_drake()
+    _WORKER.clear()
+    _WORKER.update(config=config, objects=objects, out=Path(out), checkers={}, diagrams={})
+
+
+def _render_index(i: int) -> tuple[str, dict]:
+    """Render, label and write scene ``i`` (in a worker or in this process)."""
     from fvitgrasp.sim.grasping import GripperCollisionChecker
+
+    config, objects, out = _WORKER["config"], _WORKER["objects"], _WORKER["out"]
+    stem = f"pcd{i:04d}"
+    name, seed = scene_plan(config, objects, i)
+    base = config.base_scenario
+    scenario = Scenario(name, seed) if base is None else dataclasses.replace(base, object=name, seed=seed)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution=config.drop))
+    rng = np.random.default_rng([seed, 2, i])
+    scenario = _jittered(scenario, config.camera_jitter, rng)
+    look = scene_look(int(rng.integers(config.n_looks))) if config.n_looks else None
+    if name not in _WORKER["checkers"]:  # the bins do not move; one checker per object's parser
+        _WORKER["checkers"][name] = GripperCollisionChecker(scenario)
+    t0 = time.perf_counter()
+    labels = render_scene(scenario, _WORKER["checkers"][name], config, rng, _WORKER["diagrams"], look)
+    labels.info["t_wall_s"] = round(time.perf_counter() - t0, 3)
+    if "skipped" not in labels.info:
+        _write_scene(out, stem, labels)
+    return stem, labels.info
+
+
+def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig | None = None,
+                     first_scene: int = 0, progress: bool = True, workers: int = 1,
+                     shard: tuple[int, int] = (0, 1)) -> dict:
+    """Render scenes ``first_scene .. first_scene + n_scenes - 1`` into ``out_dir``.
+
+    ``workers`` processes render in parallel (each scene's files depend only on its index,
+    so any number of workers writes the same files); ``shard=(i, K)`` renders only the
+    scenes whose index is ``i`` modulo ``K`` and records them in its own manifest
+    (:func:`manifest_name`). Resumes: scenes already complete (``r.png`` present) or
+    recorded as skipped in the manifest are not rendered again; a manifest written with
+    other settings is refused, naming them. Returns the manifest (``config``, and
+    ``scenes`` {``"pcdXXXX"``: info}).
+    """
+    import multiprocessing
+
     from fvitgrasp.sim.models import get_object, object_names
 
     config = config or SyntheticConfig()
     if n_scenes < 1:
         raise ValueError(f"n_scenes must be >= 1, found {n_scenes}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, found {workers}")
     if first_scene < 0 or first_scene + n_scenes > 10000:
         raise ValueError(f"scene indices {first_scene}..{first_scene + n_scenes - 1} do not fit "
                          "the Cornell names pcd0000..pcd9999")
+    shard_i, shard_k = shard
     objects = list(config.objects) or object_names()
     for name in objects:
         get_object(name)  # unknown names list the known ones
-    _quiet_drake()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    manifest_path = out / MANIFEST
+    manifest_path = out / manifest_name(shard)
     manifest = _load_manifest(manifest_path)
-    cfg_record = {"objects": objects, "seed_offset": config.seed_offset, "top_k": config.top_k,
-                  "n_negatives": config.n_negatives, "jaw_margin": config.jaw_margin,
-                  "camera_jitter": config.camera_jitter}
-    if manifest.get("config") not in (None, cfg_record):
-        raise ValueError(f"{manifest_path}: written with different settings {manifest['config']}; "
-                         f"now {cfg_record}; use another folder or the same settings")
+    cfg_record = config.record(objects)
+    old = manifest.get("config")
+    if old is not None and old != cfg_record:
+        changed = sorted(k for k in set(old) | set(cfg_record) if old.get(k) != cfg_record.get(k))
+        raise ValueError(f"{manifest_path}: written with other settings ({', '.join(changed)}: "
+                         f"{ {k: old.get(k) for k in changed} } there, now "
+                         f"{ {k: cfg_record.get(k) for k in changed} }); use another folder or the same settings")
     manifest["config"] = cfg_record
+    manifest["shard"] = [shard_i, shard_k]
     scenes: dict = manifest.setdefault("scenes", {})
 
-    todo = []
-    for i in range(first_scene, first_scene + n_scenes):
-        stem = f"pcd{i:04d}"
-        if (out / f"{stem}r.png").is_file() or scenes.get(stem, {}).get("skipped"):
-            continue
-        todo.append(i)
-    if progress and len(todo) < n_scenes:
-        print(f"resuming: {n_scenes - len(todo)} of {n_scenes} scenes already in {out}")
-
-    base = config.base_scenario
-    checkers: dict = {}
-    diagrams: dict = {}
+    mine = [i for i in range(first_scene, first_scene + n_scenes) if i % shard_k == shard_i]
+    todo = [i for i in mine if not ((out / f"pcd{i:04d}r.png").is_file()
+                                    or scenes.get(f"pcd{i:04d}", {}).get("skipped"))]
+    if progress and len(todo) < len(mine):
+        print(f"resuming: {len(mine) - len(todo)} of {len(mine)} scenes already in {out}")
     from tqdm import tqdm
 
-    bar = tqdm(todo, desc="scenes", unit="scene", disable=not progress)
-    for i in bar:
-        stem = f"pcd{i:04d}"
-        name, seed = objects[i % len(objects)], config.seed_offset + i // len(objects)
-        if base is None:
-            scenario = Scenario(name, seed)
-        else:
-            scenario = dataclasses.replace(base, object=name, seed=seed)
-        rng = np.random.default_rng([seed, 2, i])
-        scenario = _jittered(scenario, config.camera_jitter, rng)
-        if name not in checkers:  # the bins do not move; one checker per object's parser
-            checkers[name] = GripperCollisionChecker(scenario)
-        t0 = time.perf_counter()
-        labels = render_scene(scenario, checkers[name], config, rng,
-                              diagrams if config.camera_jitter == 0 else None)
-        labels.info["t_wall_s"] = round(time.perf_counter() - t0, 3)
-        if "skipped" not in labels.info:
-            _write_scene(out, stem, labels)
-        scenes[stem] = labels.info
+    bar = tqdm(total=len(todo), desc="scenes", unit="scene", disable=not progress)
+    t_start = time.perf_counter()
+
+    def record(stem: str, info: dict) -> None:
+        scenes[stem] = info
         write_json_atomic(manifest_path, manifest)
+        bar.update(1)
         n_ok = sum("skipped" not in s for s in scenes.values())
         bar.set_postfix_str(f"{n_ok} written, {len(scenes) - n_ok} skipped")
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            _init_worker(config, objects, str(out))
+            for i in todo:
+                record(*_render_index(i))
+        else:
+            ctx = multiprocessing.get_context("spawn")  # VTK / EGL do not survive a fork
+            with ctx.Pool(workers, initializer=_init_worker, initargs=(config, objects, str(out))) as pool:
+                for stem, info in pool.imap_unordered(_render_index, todo):
+                    record(stem, info)
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - t_start
+    manifest["last_run"] = {"scenes": len(todo), "workers": workers, "wall_s": round(elapsed, 1),
+                            "scenes_per_s": round(len(todo) / elapsed, 3) if elapsed > 0 and todo else None}
+    manifest["scenes"] = dict(sorted(scenes.items()))
     write_json_atomic(manifest_path, manifest)
     return manifest
+
+
+def merge_shards(folder: str | Path) -> dict:
+    """Join the shard manifests of ``folder`` (``manifest.shard-i-of-K.json``) into its
+    ``manifest.json``. Refuses shards written with different settings, missing shards,
+    or a scene listed by two shards. Returns the merged manifest."""
+    folder = Path(folder)
+    paths = sorted(folder.glob("manifest.shard-*-of-*.json"))
+    if not paths:
+        raise FileNotFoundError(f"{folder}: no shard manifests (manifest.shard-i-of-K.json) to merge")
+    parts = [(p, _load_manifest(p)) for p in paths]
+    ks = {tuple(m.get("shard", (None, None)))[1] for _, m in parts}
+    if len(ks) != 1:
+        raise ValueError(f"{folder}: shard manifests of different shard counts {sorted(map(str, ks))}")
+    (k,) = ks
+    found = sorted(m["shard"][0] for _, m in parts)
+    if found != list(range(k)):
+        missing = sorted(set(range(k)) - set(found))
+        raise ValueError(f"{folder}: shards {missing} of {k} are missing (found {found})")
+    config = parts[0][1].get("config")
+    scenes: dict = {}
+    for p, m in parts:
+        if m.get("config") != config:
+            raise ValueError(f"{p}: written with other settings than {paths[0].name}")
+        for stem, info in m["scenes"].items():
+            if stem in scenes:
+                raise ValueError(f"{p}: scene {stem} is also in another shard")
+            scenes[stem] = info
+    merged = {"config": config, "shard": [0, 1], "merged_from": [p.name for p, _ in parts],
+              "scenes": dict(sorted(scenes.items()))}
+    write_json_atomic(folder / MANIFEST, merged)
+    return merged

@@ -11,9 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-SPLIT_MODES = ("image", "object")
+SPLIT_MODES = ("image", "object", "all")  # "all": no test fold (the test set is another folder)
 HEAD_TYPES = ("rect", "rect_cossin", "polygon")
 LOSSES = ("smooth_l1", "mse")
+POSITIVE_MODES = ("random", "nearest", "first")
 
 
 @dataclass
@@ -27,6 +28,9 @@ class AugmentConfig:
     max_rotation_deg: float = 30.0
     max_translation_px: float = 20.0
     zoom_range: tuple[float, float] = (0.9, 1.1)
+    # brightness, contrast and saturation factors drawn in [1 - j, 1 + j], hue shift in
+    # [-j/4, j/4] (torchvision's ColorJitter); 0: off (the Cornell recipe)
+    colour_jitter: float = 0.0
 
 
 @dataclass
@@ -49,7 +53,10 @@ class TrainConfig:
     # the test fold is never seen during training, not even for selection. 0: no validation.
     val_fraction: float = 0.1
     object_ids: str | None = None  # Cornell object-id table for object-wise splits
-    positive: str = "random"  # "random" (Cornell protocol) or "first" (debugging / overfit)
+    # "random" (Cornell protocol: one random positive per image per epoch), "nearest" (the
+    # loss is taken against the positive nearest to the prediction: for scenes with many
+    # valid grasps, e.g. a can's full circle of angles), or "first" (debugging / overfit)
+    positive: str = "random"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # model input
     img_size: int = 224
@@ -86,8 +93,10 @@ class TrainConfig:
             (self.split in SPLIT_MODES, f"split must be one of {SPLIT_MODES}, found {self.split!r}"),
             (self.head in HEAD_TYPES, f"head must be one of {HEAD_TYPES}, found {self.head!r}"),
             (self.loss in LOSSES, f"loss must be one of {LOSSES}, found {self.loss!r}"),
-            (self.positive in ("random", "first"),
-             f"positive must be 'random' or 'first', found {self.positive!r}"),
+            (self.positive in POSITIVE_MODES,
+             f"positive must be one of {POSITIVE_MODES}, found {self.positive!r}"),
+            (0 <= self.augment.colour_jitter < 1,
+             f"augment.colour_jitter must be in [0, 1), found {self.augment.colour_jitter}"),
             (0.0 <= self.val_fraction < 1.0,
              f"val_fraction must be in [0, 1), found {self.val_fraction}"),
             (self.folds >= 2, f"folds must be >= 2, found {self.folds}"),

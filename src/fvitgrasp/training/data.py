@@ -40,9 +40,12 @@ def split_indices(
     using the dataset's object ids (Cornell's object-id table, ``CornellDataset(...,
     object_ids_path=...)``); without them :func:`~fvitgrasp.data.splits.kfold_splits`
     falls back to contiguous blocks of scenes (Cornell numbers one object's images
-    consecutively).
+    consecutively). ``mode="all"`` trains on every scene (no test fold: for a dataset whose
+    held-out scenes are another folder, e.g. synthetic scenes of other drop seeds).
     """
     n = len(dataset)
+    if mode == "all":
+        return np.arange(n, dtype=np.int64), np.zeros(0, dtype=np.int64)
     if n < folds:
         raise ValueError(f"dataset {dataset.root} has {n} scenes, fewer than folds={folds}")
     if mode not in ("image", "object"):
@@ -130,13 +133,17 @@ class GraspTrainingSet(Dataset):
     """One random positive per scene per draw, augmented, as ``(image, target)`` tensors.
 
     ``positive="first"`` always takes the first positive (for overfitting checks), and
-    ``augment.enabled=False`` disables the random affine. The random map is the centre
+    ``augment.enabled=False`` disables the random affine. ``positive="nearest"`` yields
+    ``(image, targets, mask)``: every positive whose centre stays in the input, encoded and
+    padded to ``max_targets`` rows, ``mask`` marking the real ones; the loss is then taken
+    against the one nearest to the prediction (:class:`~fvitgrasp.training.module.GraspLitModule`). The random map is the centre
     crop jittered (:func:`fvitgrasp.data.augment.random_affine`); a map that pushes the
     chosen grasp's centre out of the input is redrawn (up to ``max_redraws`` times, then
     the plain centre crop is used).
     """
 
     max_redraws = 20
+    max_targets = 32
 
     def __init__(
         self,
@@ -148,8 +155,10 @@ class GraspTrainingSet(Dataset):
         positive: str = "random",
         cache_images: bool = False,
     ) -> None:
-        if positive not in ("random", "first"):
-            raise ValueError(f"positive must be 'random' or 'first', found {positive!r}")
+        from fvitgrasp.training.config import POSITIVE_MODES
+
+        if positive not in POSITIVE_MODES:
+            raise ValueError(f"positive must be one of {POSITIVE_MODES}, found {positive!r}")
         self.scenes = _SceneCache(dataset, indices, cache_images)
         self.geometry = geometry
         self.head_type = head_type
@@ -163,13 +172,14 @@ class GraspTrainingSet(Dataset):
     def __len__(self) -> int:
         return len(self.scenes.indices)
 
-    def sample(self, i: int, rng: np.random.Generator) -> tuple[np.ndarray, GraspRects]:
-        """Augmented model-input image (uint8) and its one positive rectangle."""
+    def sample(self, i: int, rng: np.random.Generator, all_positives: bool = False) -> tuple[np.ndarray, GraspRects]:
+        """Augmented model-input image (uint8) and its one positive rectangle (or, with
+        ``all_positives``, every positive whose centre stays in the input)."""
         scene = self.scenes.scene(i)
         rgb = self.scenes.rgb(i)
         height, width = rgb.shape[:2]
         positives = scene.positives
-        k = int(rng.integers(len(positives))) if self.positive == "random" else 0
+        k = int(rng.integers(len(positives))) if self.positive != "first" else 0
         if self.augment.enabled:
             side = crop_side((width, height), self.geometry.crop_size)
             for _ in range(self.max_redraws):
@@ -185,19 +195,40 @@ class GraspTrainingSet(Dataset):
                 # test the (cheap) rectangle before warping the image: a redraw costs no warp
                 rect = positives[[k]].transformed(A)
                 if rect.frame_mask(self.geometry.out_size, "center")[0]:  # centre stayed inside
+                    if all_positives:
+                        moved = positives.transformed(A)
+                        rect = moved[moved.frame_mask(self.geometry.out_size, "center")]
                     return warp_image(rgb, A, self.geometry.out_size), rect
         # no augmentation, or a grasp near the crop's edge that every jitter pushed out:
         # the plain centre crop, keeping the target even if its centre lies outside
         A = self.geometry.affine((width, height))
-        return apply_affine(rgb, positives[[k]], A, self.geometry.out_size, keep="all")
+        return apply_affine(rgb, positives if all_positives else positives[[k]], A,
+                            self.geometry.out_size, keep="all")
 
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _colour_jitter(self, x: torch.Tensor) -> torch.Tensor:
+        j = float(getattr(self.augment, "colour_jitter", 0.0))
+        if not (self.augment.enabled and j > 0):
+            return x
+        from torchvision.transforms import v2
+
+        return v2.ColorJitter(brightness=j, contrast=j, saturation=j, hue=j / 4)(x)
+
+    def __getitem__(self, i: int):
         seed = int(torch.randint(0, 2**62, (1,)).item())
         rng = np.random.default_rng([seed, int(i)])
-        image, rect = self.sample(int(i), rng)
-        x = images_to_tensor(image)[0]
-        y = torch.from_numpy(encode_targets(rect, self.head_type, self.geometry.out_size)[0])
-        return x, y
+        nearest = self.positive == "nearest"
+        image, rect = self.sample(int(i), rng, all_positives=nearest)
+        image = self._colour_jitter(torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1))
+        x = images_to_tensor(image.permute(1, 2, 0).numpy())[0]
+        y = torch.from_numpy(encode_targets(rect, self.head_type, self.geometry.out_size))
+        if not nearest:
+            return x, y[0]
+        n = min(len(y), self.max_targets)
+        targets = torch.zeros((self.max_targets, y.shape[1]), dtype=torch.float32)
+        targets[:n] = y[:n]
+        mask = torch.zeros(self.max_targets, dtype=torch.bool)
+        mask[:n] = True
+        return x, targets, mask
 
 
 class GraspEvaluationSet(Dataset):

@@ -106,9 +106,29 @@ class GraspLitModule(L.LightningModule):
             return F.mse_loss(pred, target)
         return F.smooth_l1_loss(pred, target, beta=0.1)
 
+    def _nearest_loss(self, pred: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Mean over the batch of the loss against each image's nearest valid target.
+
+        ``targets`` (B, P, D) with ``mask`` (B, P): a scene with many valid grasps (a can's
+        full circle of angles) pulls the prediction to the closest one instead of to their
+        average, which need not be a grasp at all.
+        """
+        pred = pred.float()[:, None, :].expand_as(targets)
+        if self.hparams.loss == "mse":
+            per = F.mse_loss(pred, targets, reduction="none")
+        else:
+            per = F.smooth_l1_loss(pred, targets, beta=0.1, reduction="none")
+        per = per.mean(dim=2).masked_fill(~mask, float("inf"))
+        best = per.min(dim=1).values
+        return best[torch.isfinite(best)].mean()
+
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
-        images, targets = batch
-        loss = self._loss(self.model(images), targets)
+        if len(batch) == 3:  # positive="nearest": all positives, padded, with a mask
+            images, targets, mask = batch
+            loss = self._nearest_loss(self.model(images), targets, mask)
+        else:
+            images, targets = batch
+            loss = self._loss(self.model(images), targets)
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True,
                  batch_size=len(images), sync_dist=True)
         return loss
