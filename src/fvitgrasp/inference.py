@@ -70,15 +70,24 @@ class GraspDetector:
         self.metadata = dict(metadata or {})
 
     @classmethod
+    def from_pretrained(cls, name: str, device: str | torch.device = "cpu") -> "GraspDetector":
+        """A checkpoint shipped in the package, by name (``"drake-bin"``; see
+        :mod:`fvitgrasp.pretrained`). An unknown name lists the known ones."""
+        from fvitgrasp.pretrained import pretrained_path
+
+        return cls.from_checkpoint(pretrained_path(name), device)
+
+    @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> "GraspDetector":
-        """Load a ``.safetensors`` + ``.json`` checkpoint written by training (or by
-        :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`).
+        """Load a checkpoint written by training (or by
+        :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
 
         A checkpoint without a recorded ``crop_size`` is fed the largest centred square.
         """
         from fvitgrasp.models.checkpoint_io import load_checkpoint
+        from fvitgrasp.pretrained import resolve_checkpoint
 
-        path = Path(path)
+        path = resolve_checkpoint(path)
         if not path.exists():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
         model, metadata = load_checkpoint(path, map_location="cpu")

@@ -1,18 +1,19 @@
-"""The hybrid method's seed mask: a hand-made predictor (no torch) whose rectangle sits on the
-object's projected centre restricts the seeds to that image region; a rectangle beside the
-object falls back to the whole cloud; one hybrid episode moves the object to the other bin."""
+"""The hybrid method: a hand-made predictor (no torch) whose rectangle sits on the object's
+projected centre makes the proposer lift only that region's depth pixels (between the bin's
+floor and rim) and search there; an empty or off-object region falls back to the whole bin;
+one hybrid episode moves the object to the other bin."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fvitgrasp.geometry.camera import invert_pose, points_in_image_polygon, project, transform_points
+from fvitgrasp.geometry.camera import CameraIntrinsics, invert_pose, project, transform_points
 from fvitgrasp.geometry.rects import GraspRects
-from fvitgrasp.sim.hybrid import GraspPredictor, HybridSeedMask, HybridSettings, region_corners
+from fvitgrasp.sim.hybrid import GraspPredictor, HybridSettings, region_corners
+from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, view_cloud
+from fvitgrasp.sim.proposers import GeometricProposer, HybridProposer
 from fvitgrasp.sim.scenario import Scenario
-
-pytestmark = pytest.mark.sim
 
 OBJECT, SEED = "006_mustard_bottle", 3  # the geometric method's verified episode
 
@@ -21,7 +22,7 @@ class FixedPredictor:
     """Returns one known rectangle (or its corners) whatever the image, and counts calls."""
 
     def __init__(self, rect, as_corners: bool = False):
-        self.rects = GraspRects(np.asarray(rect, dtype=float).reshape(1, 5))
+        self.rects = GraspRects(np.asarray(rect, dtype=float).reshape(-1, 5))
         self.as_corners = as_corners
         self.calls = 0
 
@@ -31,10 +32,53 @@ class FixedPredictor:
         return self.rects.corners() if self.as_corners else self.rects
 
 
-def centre_pixel(obs) -> np.ndarray:
-    """Pixel of the object cloud's centroid in the observing camera."""
-    p_C = transform_points(invert_pose(obs.X_WC), obs.p_W.mean(axis=0, keepdims=True))
-    return project(p_C, obs.intrinsics)[0]
+def centre_pixel(view, p_W) -> np.ndarray:
+    """Pixel of the cloud's centroid in the view's camera."""
+    p_C = transform_points(invert_pose(view.X_WC), p_W.mean(axis=0, keepdims=True))
+    return project(p_C, view.intrinsics)[0]
+
+
+def _top_down_view(depth_floor=1.0, box=(slice(200, 280), slice(280, 360)), box_top=0.9) -> BinView:
+    """A camera 1 m above a floor (z_W = 0) looking straight down; a 10 cm high box on it;
+    the 'bin interior' is x, y in [-0.3, 0.3], z in [0.004, 0.2]."""
+    K = CameraIntrinsics.from_fov_y(640, 480, np.deg2rad(45))
+    depth = np.full((480, 640), depth_floor, dtype=np.float32)
+    depth[box] = box_top
+    depth[:, :20] = 0.7    # a "wall" strip, outside the interior box
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    X_WC[:3, 3] = [0, 0, 1.0]
+    rgb = np.zeros((480, 640, 3), dtype=np.uint8)
+    return BinView("bin1", "camera1", rgb, depth, K, X_WC, np.array([-0.3, -0.3, 0.004]),
+                   np.array([0.3, 0.3, 0.2]))
+
+
+def test_region_lifts_only_its_pixels_and_excludes_floor_and_walls():
+    view = _top_down_view()
+    # a square half on the box (rows 200-279, columns 280-359), half on the floor
+    square = np.array([[300, 240], [400, 240], [400, 300], [300, 300]], dtype=float)
+    u, v = polygon_pixels([square], 640, 480)
+    assert len(u) == 101 * 61  # pixel centres on the boundary count as inside
+    assert u.min() == 300 and u.max() == 400 and v.min() == 240 and v.max() == 300
+    p_W, n_W, n_raw = view_cloud(view, CloudSettings(voxel_size=1e-4), pixels=(u, v))
+    on_box = np.sum((u < 360) & (v < 280))
+    assert n_raw == on_box            # the floor pixels in the region fall below the crop
+    np.testing.assert_allclose(p_W[:, 2], 0.1, atol=1e-6)
+    uv = project(transform_points(invert_pose(view.X_WC), p_W), view.intrinsics)
+    assert np.all((uv >= square.min(axis=0) - 0.5) & (uv <= square.max(axis=0) + 0.5))
+    # a region over the wall strip lifts nothing: the wall is outside the bin's interior
+    wall = np.array([[0, 100], [15, 100], [15, 200], [0, 200]], dtype=float)
+    assert view_cloud(view, pixels=polygon_pixels([wall], 640, 480))[2] == 0
+    # the whole view: the box only (floor and wall cropped away)
+    assert view_cloud(view, CloudSettings(voxel_size=1e-4))[2] == 80 * 80
+
+
+def test_region_pixels_are_clipped_to_the_image():
+    corners = np.array([[-50, -50], [30, -50], [30, 10], [-50, 10]], dtype=float)
+    u, v = polygon_pixels([corners], 640, 480)
+    assert len(u) == 31 * 11 and u.min() == 0 and v.min() == 0
+    assert len(polygon_pixels([corners + 2000], 640, 480)[0]) == 0
+    assert len(polygon_pixels([np.full((4, 2), np.nan)], 640, 480)[0]) == 0
 
 
 @pytest.fixture(scope="module")
@@ -43,22 +87,34 @@ def scenario():
 
 
 @pytest.fixture(scope="module")
-def observation(drake_models, scenario):
+def view(drake_models, scenario):
     from fvitgrasp.sim import perception
     from fvitgrasp.sim.station import build_scene_diagram, settle_object
     from fvitgrasp.sim.synthetic import _Scene
 
     X_WO = settle_object(scenario)
     diagram, _, _ = build_scene_diagram(scenario, X_WO, include_picture=False)
-    obs = perception.observe_bin(_Scene(diagram, scenario), diagram.CreateDefaultContext(), "bin1")
-    assert len(obs.p_W) > 200
-    return obs
+    return perception.look(_Scene(diagram, scenario), diagram.CreateDefaultContext(), "bin1")
+
+
+@pytest.fixture(scope="module")
+def whole_cloud(view):
+    p_W, _, _ = view_cloud(view)
+    assert len(p_W) > 200
+    return p_W
+
+
+@pytest.fixture(scope="module")
+def checker(drake_models, scenario):
+    from fvitgrasp.sim.grasping import GripperCollisionChecker
+
+    return GripperCollisionChecker(scenario)
 
 
 def test_fake_predictor_satisfies_the_protocol():
     assert isinstance(FixedPredictor([0, 0, 0, 10, 5]), GraspPredictor)
     with pytest.raises(TypeError, match="no predict"):
-        HybridSeedMask(object(), Scenario(OBJECT, SEED))
+        HybridProposer(object())
 
 
 def test_region_grows_by_the_margin():
@@ -68,125 +124,77 @@ def test_region_grows_by_the_margin():
     np.testing.assert_allclose(grown.array[0], [100, 50, 0.3, 40, 30], atol=1e-9)
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("as_corners", [False, True])
-def test_seed_mask_is_the_predicted_region(observation, scenario, as_corners):
-    u, v = centre_pixel(observation)
+def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, checker, as_corners):
+    u, v = centre_pixel(view, whole_cloud)
     settings = HybridSettings(margin_px=0, min_w_px=0, min_h_px=0, min_points=5)
-    predictor = FixedPredictor([u, v, 0.0, 24, 24], as_corners=as_corners)
-    seeder = HybridSeedMask(predictor, scenario, settings)
-    mask = seeder(observation)
-    assert predictor.calls == 1
-    assert mask is not None and mask.dtype == bool and mask.shape == (len(observation.p_W),)
-    assert 5 <= mask.sum() < 0.8 * len(mask)  # a part of the object, not all of it
-    square = np.array([[u - 12, v - 12], [u + 12, v - 12], [u + 12, v + 12], [u - 12, v + 12]])
-    in_square = points_in_image_polygon(observation.p_W, square, observation.intrinsics, observation.X_WC)
-    np.testing.assert_array_equal(mask, in_square)  # every such point is also in the bin's box
-    entry = seeder.log[-1]
-    assert entry["fallback"] is False and entry["n_region_points"] == int(mask.sum())
-    assert entry["t_predict_s"] >= 0 and len(entry["world_boxes"]) == 1
-    lo, hi = np.asarray(entry["world_boxes"][0])
-    assert np.all((observation.p_W[mask] >= lo) & (observation.p_W[mask] <= hi))
+    predictor = FixedPredictor([u, v, 0.0, 40, 40], as_corners=as_corners)
+    proposal = HybridProposer(predictor, settings).propose(view, scenario, np.random.default_rng(0), checker)
+    assert predictor.calls == 1 and proposal.fallback == ""
+    assert 5 <= len(proposal.p_W) < 0.8 * len(whole_cloud)  # a part of the object, not all of it
+    assert proposal.n_points_processed == 41 * 41
+    uv = project(transform_points(invert_pose(view.X_WC), proposal.p_W), view.intrinsics)
+    assert np.all(np.abs(uv - [u, v]) <= 21.5)  # every searched point images inside the square
+    assert proposal.t_detector_s >= 0 and proposal.t_method_s >= proposal.t_search_s
+    found = proposal.found
+    assert found.feasible.any()
+    np.testing.assert_array_equal(found.grasps.seed_index < len(proposal.p_W), True)
 
 
-def test_region_beside_the_object_falls_back_to_the_whole_cloud(observation, scenario):
-    u, v = centre_pixel(observation)
+@pytest.mark.sim
+@pytest.mark.parametrize("rect", ["beside", "none"])
+def test_empty_or_off_object_region_falls_back_to_the_whole_bin(view, whole_cloud, scenario, checker, rect):
+    u, v = centre_pixel(view, whole_cloud)
     far = [u + 150 if u < 320 else u - 150, v, 0.0, 20, 20]  # on the bin's floor, away from it
-    seeder = HybridSeedMask(FixedPredictor(far), scenario, HybridSettings(margin_px=5))
-    assert seeder(observation) is None
-    entry = seeder.log[-1]
-    assert entry["fallback"] is True and entry["n_region_points"] == 0
-    assert "whole cloud used" in entry["reason"]
+    predictor = FixedPredictor(far) if rect == "beside" else FixedPredictor(np.zeros((0, 5)))
+    proposal = HybridProposer(predictor, HybridSettings(margin_px=5)).propose(
+        view, scenario, np.random.default_rng(0), checker)
+    assert proposal.fallback, "the proposal says it searched the whole bin"
+    assert ("holds 0 cloud points" in proposal.fallback) if rect == "beside" else ("no rectangle" in proposal.fallback)
+    assert len(proposal.p_W) == len(whole_cloud) and proposal.found.feasible.any()
+    geometric = GeometricProposer().propose(view, scenario, np.random.default_rng(0), checker)
+    assert len(geometric.p_W) == len(whole_cloud) and geometric.fallback == ""
+    assert geometric.t_detector_s == 0 and geometric.n_points_processed > len(whole_cloud)
 
 
-def test_search_seeds_only_inside_the_region(observation, scenario, drake_models):
-    """Through ``search_grasps``: every returned candidate was seeded on a masked point."""
-    from fvitgrasp.sim.grasping import GripperCollisionChecker, search_grasps
-
-    u, v = centre_pixel(observation)
-    seeder = HybridSeedMask(FixedPredictor([u, v, 0.0, 40, 40]), scenario,
-                            HybridSettings(margin_px=0, min_points=5))
-    mask = seeder(observation)
-    assert mask is not None and not mask.all()
-    found = search_grasps(observation.p_W, observation.n_W, scenario, "bin1", np.random.default_rng(0),
-                          GripperCollisionChecker(scenario), seed_mask=mask)
-    assert len(found.grasps) > 0
-    assert np.all(mask[found.grasps.seed_index])
-
-
+@pytest.mark.sim
 @pytest.mark.slow
-def test_one_hybrid_episode_moves_the_object_to_the_other_bin(drake_models, scenario, monkeypatch):
+def test_one_hybrid_episode_moves_the_object_to_the_other_bin(view, whole_cloud, scenario):
     from fvitgrasp.sim.episode import run_episode
-    from fvitgrasp.sim.hybrid import summarize_log
 
-    # the rectangle the predictor returns is where the object will rest: found from a
-    # first look (the drop is seeded, so the episode sees the same scene)
-    from fvitgrasp.sim import perception
-    from fvitgrasp.sim.station import build_scene_diagram, settle_object
-    from fvitgrasp.sim.synthetic import _Scene
-
-    X_WO = settle_object(scenario)
-    diagram, _, _ = build_scene_diagram(scenario, X_WO, include_picture=False)
-    obs = perception.observe_bin(_Scene(diagram, scenario), diagram.CreateDefaultContext(), "bin1")
-    u, v = centre_pixel(obs)
-    seeder = HybridSeedMask(FixedPredictor([u, v, 0.0, 40, 30]), scenario)
-    import fvitgrasp.sim.grasping as grasping
-    from fvitgrasp.sim.episode import EpisodeOptions
-
-    seen = []
-    real_search = grasping.search_grasps
-
-    def recording_search(*args, **kwargs):  # the narrowed search gets the region's settings
-        seen.append((kwargs.get("seed_mask") is not None, kwargs.get("settings")))
-        return real_search(*args, **kwargs)
-
-    region = grasping.GraspSearchSettings(n_seeds=40)
-    monkeypatch.setattr(grasping, "search_grasps", recording_search)
-    rec = run_episode(scenario, "hybrid", seed_mask_fn=seeder, options=EpisodeOptions(region_search=region))
-    assert seen and all(masked and settings is region for masked, settings in seen)
+    # the drop is seeded, so the episode sees the scene of the fixture
+    u, v = centre_pixel(view, whole_cloud)
+    predictor = FixedPredictor([u, v, 0.0, 40, 30])
+    rec = run_episode(scenario, HybridProposer(predictor))
     assert rec.method == "hybrid"
     assert rec.success, rec.reason
     assert (rec.source_bin, rec.target_bin) == ("bin1", "bin2")
-    log = summarize_log(seeder.log)
-    assert log["n_predictions"] == rec.n_attempts and log["n_fallbacks"] == 0
-    assert rec.t_grasp_search_s >= log["t_predict_s"] + log["t_region_s"]
-
-
-@pytest.mark.slow
-def test_region_without_a_feasible_grasp_falls_back_to_the_whole_cloud(drake_models, scenario):
-    """A seed mask that selects nothing gives no grasp; the episode then searches the whole
-    cloud (``n_region_fallbacks``) and still moves the object."""
-    from fvitgrasp.sim.episode import run_episode
-
-    calls = []
-
-    def nothing(obs):
-        calls.append(len(obs.p_W))
-        return np.zeros(len(obs.p_W), dtype=bool)
-
-    rec = run_episode(scenario, "hybrid", seed_mask_fn=nothing)
-    assert calls and rec.n_region_fallbacks == len(calls)
-    assert rec.success, rec.reason
+    assert predictor.calls == rec.n_attempts and rec.n_region_fallbacks == 0
+    assert rec.n_cloud_points < len(whole_cloud) and rec.t_detector_s > 0
+    assert rec.t_method_s == pytest.approx(rec.t_cloud_s + rec.t_detector_s + rec.t_grasp_search_s)
 
 
 def test_sim_modules_do_not_import_torch():
     import subprocess
     import sys
 
-    code = ("import sys, fvitgrasp.sim.hybrid, fvitgrasp.sim.synthetic, fvitgrasp.sim.episode; "
+    code = ("import sys, fvitgrasp.sim.hybrid, fvitgrasp.sim.proposers, fvitgrasp.sim.synthetic, fvitgrasp.sim.episode; "
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
 
-def test_cli_hybrid_needs_a_detector(drake_models, tmp_path, capsys):
+@pytest.mark.sim
+def test_cli_hybrid_only_options(drake_models, tmp_path, capsys):
     from fvitgrasp.cli.main import main
 
-    assert main(["simulate", "--method", "hybrid", "--out", str(tmp_path)]) == 1
-    assert "--method hybrid needs --detector CKPT" in capsys.readouterr().err
     assert main(["simulate", "--detector", str(tmp_path / "x.safetensors"), "--out", str(tmp_path)]) == 1
-    assert "--detector is only used with --method hybrid" in capsys.readouterr().err
+    assert "--detector only apply to --method hybrid" in capsys.readouterr().err
     assert main(["simulate", "--region-seeds", "30", "--out", str(tmp_path)]) == 1
-    assert "--region-seeds is only used with --method hybrid" in capsys.readouterr().err
+    assert "--region-seeds only apply to --method hybrid" in capsys.readouterr().err
+    assert main(["simulate", "--method", "hybrid", "--detector", "nonesuch", "--out", str(tmp_path)]) == 1
+    assert "unknown pretrained checkpoint 'nonesuch'; known: drake-bin" in capsys.readouterr().err
 
 
 _CLI_SCRIPT = """
@@ -210,8 +218,9 @@ sys.exit(main(["simulate", "--method", "hybrid", "--detector", str(ckpt), "--obj
 """
 
 
+@pytest.mark.sim
 @pytest.mark.slow
-def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, observation, tmp_path):
+def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, view, whole_cloud, tmp_path):
     """``simulate --method hybrid --detector CKPT``: a tiny network whose output is fixed to
     a rectangle on the object (bias only), loaded through ``GraspDetector`` by the CLI.
 
@@ -223,13 +232,13 @@ def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, o
     import sys
 
     pytest.importorskip("torch")
-    u, v = centre_pixel(observation)
+    u, v = centre_pixel(view, whole_cloud)
     run = subprocess.run([sys.executable, "-c", _CLI_SCRIPT, str(u), str(v), str(tmp_path), OBJECT, str(SEED)],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     (rec,) = json.loads((tmp_path / "hybrid" / "episodes.json").read_text())
     assert rec["method"] == "hybrid" and rec["success"] is True, rec["reason"]
-    assert rec["hybrid"]["n_predictions"] >= 1 and rec["hybrid"]["n_fallbacks"] == 0
-    np.testing.assert_allclose(rec["hybrid"]["calls"][0]["rect"][:2], [u, v], atol=1.0)
+    assert len(rec["proposals"]) >= 1 and rec["n_region_fallbacks"] == 0
+    np.testing.assert_allclose(rec["proposals"][0]["rect"][:2], [u, v], atol=1.0)
     summary = json.loads((tmp_path / "hybrid" / "summary_hybrid.json").read_text())
-    assert summary["n_episodes"] == 1 and summary["hybrid"]["n_fallbacks"] == 0
+    assert summary["n_episodes"] == 1 and summary["n_fallbacks"] == 0

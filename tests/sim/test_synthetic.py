@@ -1,6 +1,7 @@
 """The synthetic dataset: jaw rectangles project as the pinhole model says; two rendered
 scenes form a Cornell-layout folder that ``CornellDataset`` reads, whose positive
-rectangles sit on the object; a rerun resumes without rendering again."""
+rectangles sit on the object and are distinct; a rerun resumes without rendering again;
+whole-bin drops reach the walls; shards and workers write the same files as one process."""
 
 from __future__ import annotations
 
@@ -12,7 +13,13 @@ import pytest
 from fvitgrasp.geometry.camera import CameraIntrinsics, backproject, transform_points
 from fvitgrasp.geometry.gripper import WSG_50
 from fvitgrasp.geometry.rects import GraspRects
-from fvitgrasp.sim.synthetic import SyntheticConfig, grasp_rect_corners, jaw_corners_W
+from fvitgrasp.sim.synthetic import (
+    SyntheticConfig,
+    distinct_positives,
+    grasp_rect_corners,
+    jaw_corners_W,
+    parse_shard,
+)
 
 OBJECTS = "004_sugar_box,005_tomato_soup_can"  # both have feasible grasps at seed 1000
 
@@ -46,10 +53,92 @@ def test_jaw_rectangle_of_a_known_grasp_projects_to_its_pixel_size():
 
 
 def test_bad_settings_are_named():
-    with pytest.raises(ValueError, match="top_k"):
-        SyntheticConfig(top_k=0)
+    with pytest.raises(ValueError, match="max_positives"):
+        SyntheticConfig(max_positives=0)
     with pytest.raises(ValueError, match="camera_jitter"):
         SyntheticConfig(camera_jitter=-0.1)
+    with pytest.raises(ValueError, match="drop must be one of"):
+        SyntheticConfig(drop="everywhere")
+
+
+@pytest.mark.parametrize("spec", ["3/2", "a/b", "1", "-1/4", "2/2"])
+def test_bad_shard_spec_says_what_is_expected(spec):
+    with pytest.raises(ValueError, match=r"expected i/K .*0 <= i < K"):
+        parse_shard(spec)
+
+
+def test_shard_spec():
+    assert parse_shard(None) == (0, 1) and parse_shard("3/4") == (3, 4)
+
+
+def _rect_corners(cx, cy, theta_deg, w=60.0, h=14.0):
+    return GraspRects(np.array([[cx, cy, np.deg2rad(theta_deg), w, h]])).corners()[0]
+
+
+def test_distinct_positives_drop_near_duplicates_only():
+    corners = np.stack([
+        _rect_corners(100, 100, 0),
+        _rect_corners(103, 100, 5),     # same place, same angle: a duplicate
+        _rect_corners(101, 101, 60),    # same place, other angle: kept
+        _rect_corners(130, 100, 2),     # other place, same angle: kept
+        _rect_corners(100, 100, 179),   # angles wrap at 180 degrees: a duplicate of the first
+    ])
+    np.testing.assert_array_equal(distinct_positives(corners, 8.0, 15.0, cap=10), [0, 2, 3])
+    np.testing.assert_array_equal(distinct_positives(corners, 8.0, 15.0, cap=2), [0, 2])
+    assert len(distinct_positives(np.zeros((0, 4, 2)), 8.0, 15.0, cap=3)) == 0
+
+
+def _footprint_gap(scenario, X_WO) -> float:
+    """Smallest distance (m) between the object's collision-box footprint and a wall."""
+    from fvitgrasp.sim.models import get_object
+
+    src = scenario.bins[0]
+    X_BW = np.linalg.inv(src.X_WB())
+    R_BO = X_BW[:3, :3] @ X_WO[:3, :3]
+    p_BO = X_BW[:3, :3] @ X_WO[:3, 3] + X_BW[:3, 3]
+    half = np.abs(R_BO) @ np.asarray(get_object(scenario.object).half_size)
+    return float(np.min(np.asarray(src.inner_size[:2]) / 2 - np.abs(p_BO[:2]) - half[:2]))
+
+
+def test_whole_bin_drop_poses_fill_the_bin_and_stay_inside():
+    import dataclasses
+
+    from fvitgrasp.sim.scenario import Scenario
+    from fvitgrasp.sim.station import random_drop_pose
+
+    for name in ("003_cracker_box", "005_tomato_soup_can", "009_gelatin_box"):
+        base = Scenario(name, 0)
+        whole = dataclasses.replace(base, drop=dataclasses.replace(base.drop, distribution="whole-bin"))
+        gaps, offsets = [], []
+        for seed in range(200):
+            X = random_drop_pose(whole, np.random.default_rng(seed))
+            gaps.append(_footprint_gap(whole, X))
+            offsets.append(np.abs(X[:2, 3] - whole.bins[0].X_WB()[:2, 3]).max())
+            # the first release's centre drop is reproduced draw for draw
+            X_c = random_drop_pose(base, np.random.default_rng(seed))
+            np.testing.assert_allclose(X_c[:3, :3], X[:3, :3])
+            assert np.abs(X_c[:2, 3] - base.bins[0].X_WB()[:2, 3]).max() <= base.drop.xy_range + 1e-12
+        assert min(gaps) >= whole.drop.wall_clearance - 1e-9  # starts inside, however turned
+        assert np.mean(np.asarray(gaps) < 0.03) > 0.1, name      # and often close to a wall
+        assert max(offsets) > 0.1, name                          # far beyond the centre's +-6 cm
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_whole_bin_drops_land_objects_near_walls(drake_models):
+    import dataclasses
+
+    from fvitgrasp.sim.scenario import Scenario
+    from fvitgrasp.sim.station import settle_object
+
+    gaps = []
+    for seed in range(8):
+        s = Scenario("010_potted_meat_can", 2000 + seed)
+        s = dataclasses.replace(s, drop=dataclasses.replace(s.drop, distribution="whole-bin"))
+        X_WO = settle_object(s)
+        assert X_WO[2, 3] < 0.15, "the object came to rest in the bin"
+        gaps.append(_footprint_gap(s, X_WO))
+    assert min(gaps) < 0.05, gaps
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +146,8 @@ def generated(drake_models, tmp_path_factory):
     from fvitgrasp.cli.main import main
 
     out = tmp_path_factory.mktemp("synthetic") / "data"
-    args = ["simulate", "--generate-dataset", str(out), "--n-scenes", "2", "--objects", OBJECTS]
+    args = ["simulate", "--generate-dataset", str(out), "--n-scenes", "2", "--objects", OBJECTS,
+            "--camera-jitter", "0"]
     assert main(args) == 0
     return out, args
 
@@ -78,8 +168,14 @@ def test_generated_scenes_load_as_cornell(generated):
         rgb, depth = scene.load_rgb(), scene.load_depth()
         assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8 and rgb.std() > 5
         assert depth.shape == (480, 640) and depth.dtype == np.float32
-        assert 1 <= len(scene.positives) <= 5 and len(scene.positives) == info["n_positives"]
+        assert 3 <= len(scene.positives) <= 24 and len(scene.positives) == info["n_positives"]
         assert len(scene.negatives) == info["n_negatives"]
+        # positives are distinct: no two both closer than 8 px and within 15 degrees
+        r = scene.positives.array
+        d = np.linalg.norm(r[:, None, :2] - r[None, :, :2], axis=2)
+        dth = np.abs((r[:, None, 2] - r[None, :, 2] + np.pi / 2) % np.pi - np.pi / 2)
+        dup = (d <= 8.0) & (dth <= np.deg2rad(15.0))
+        assert not np.any(dup[np.triu_indices(len(r), 1)])
         # first edge = closing direction: widths are the opening, heights the finger width
         assert np.all(scene.positives.w > scene.positives.h)
 
@@ -108,6 +204,12 @@ def test_positive_rectangles_lie_on_the_object(generated):
         assert np.all((q_W >= lo) & (q_W <= hi)), q_W
         dist, _ = cKDTree(p_W).query(q_W)
         assert np.all(dist < 0.015), dist
+        # ... and into the scene's object mask, which is what evaluate scores against
+        from fvitgrasp.data.images import read_mask
+        from fvitgrasp.evaluation.evaluate import object_mask_path
+
+        mask = read_mask(object_mask_path(scene))
+        assert mask[v, u].all() and 100 < mask.sum() < 0.2 * mask.size
 
 
 @pytest.mark.sim
@@ -121,6 +223,31 @@ def test_rerun_resumes_without_rendering(generated, capsys):
     for p in out.glob("pcd*"):
         assert p.stat().st_mtime_ns == stamps[p.name], p.name
     # other settings in the same folder are refused in one line naming the manifest
-    assert main(args + ["--top-k", "2"]) == 1
+    assert main(args + ["--max-positives", "2"]) == 1
     err = capsys.readouterr().err
-    assert "manifest.json: written with different settings" in err and "Traceback" not in err
+    assert "manifest.json: written with other settings (max_positives" in err and "Traceback" not in err
+
+
+def _files(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.glob("pcd*"))}
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_shards_and_workers_write_the_files_of_one_process(drake_models, tmp_path):
+    from fvitgrasp.sim.synthetic import generate_dataset, merge_shards
+
+    config = SyntheticConfig(objects=("005_tomato_soup_can", "009_gelatin_box"), camera_jitter=0.02, n_looks=3)
+    one = generate_dataset(tmp_path / "one", 4, config, progress=False)
+    generate_dataset(tmp_path / "two", 4, config, progress=False, workers=2)
+    for i in range(2):
+        part = generate_dataset(tmp_path / "shards", 4, config, progress=False, shard=(i, 2))
+        assert sorted(part["scenes"]) == [f"pcd{j:04d}" for j in range(i, 4, 2)]  # disjoint halves
+    assert not (tmp_path / "shards" / "manifest.json").exists()
+    merged = merge_shards(tmp_path / "shards")
+    reference = _files(tmp_path / "one")
+    assert len(reference) >= 4 * 5
+    assert _files(tmp_path / "two") == reference
+    assert _files(tmp_path / "shards") == reference
+    strip = lambda scenes: {k: {f: v for f, v in info.items() if f != "t_wall_s"} for k, info in scenes.items()}
+    assert strip(merged["scenes"]) == strip(one["scenes"]) and merged["config"] == one["config"]

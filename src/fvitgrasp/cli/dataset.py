@@ -3,7 +3,9 @@
 - ``fvitgrasp dataset show ROOT --index 3 --out x.png``: one scene's image with its ground
   truth drawn (positives green, negatives red);
 - ``fvitgrasp dataset stats ROOT [--json]``: counts of images, positive and negative
-  rectangles and dropped NaN rectangles.
+  rectangles and dropped NaN rectangles;
+- ``fvitgrasp dataset merge DIR``: join the shard manifests of a synthetic dataset rendered
+  with ``simulate --generate-dataset DIR --shard i/K`` into ``DIR/manifest.json``.
 """
 
 from __future__ import annotations
@@ -53,6 +55,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     stats.add_argument("root", metavar="ROOT", help="dataset folder")
     stats.add_argument("--json", action="store_true", help="print the counts as one JSON object (default: text)")
     stats.set_defaults(func=_stats)
+
+    merge = actions.add_parser(
+        "merge",
+        help="join the shard manifests of a synthetic dataset (simulate --generate-dataset --shard i/K)",
+        description="K shards of 'fvitgrasp simulate --generate-dataset DIR --shard i/K' write their "
+        "scenes into DIR (disjoint file names) and one manifest.shard-i-of-K.json each; this joins "
+        "them into DIR/manifest.json after checking that all K are there, that they were written "
+        "with the same settings and that no scene is in two. Shards rendered into separate folders "
+        "are copied into one first (e.g. rsync -a shard*/ DIR/). "
+        "Example: fvitgrasp dataset merge data/synth",
+    )
+    merge.add_argument("root", metavar="DIR", help="dataset folder holding the shard manifests")
+    merge.set_defaults(func=_merge)
 
 
 def _open(root: str):
@@ -122,4 +137,15 @@ def _stats(args: argparse.Namespace) -> int:
     print(f"dropped NaN rectangles:  {stats['dropped_nan_rectangles']}")
     print(f"skipped scenes:          {stats['skipped_scenes']}")
     print(f"depth images:            {stats['depth_images']}")
+    return 0
+
+
+def _merge(args: argparse.Namespace) -> int:
+    from fvitgrasp.sim.synthetic import merge_shards
+
+    merged = merge_shards(args.root)
+    n = len(merged["scenes"])
+    n_ok = sum("skipped" not in info for info in merged["scenes"].values())
+    print(f"{args.root}/manifest.json: {n} scenes from {len(merged['merged_from'])} shards "
+          f"({n_ok} written, {n - n_ok} skipped)")
     return 0

@@ -37,7 +37,8 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("checkpoint", nargs="+", metavar="CHECKPOINT",
-                   help="a .safetensors checkpoint (several, or a folder of fold*/, for --split kfold)")
+                   help="a .safetensors checkpoint or a shipped name (drake-bin); several, or a "
+                   "folder of fold*/, for --split kfold")
     p.add_argument("--dataset", required=True, metavar="ROOT", help="dataset folder in the Cornell layout")
     p.add_argument("--split", choices=("image", "object", "kfold", "all", "train"), default=None,
                    help="which scenes to score (default: the split recorded in the checkpoint)")

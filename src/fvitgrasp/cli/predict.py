@@ -14,7 +14,8 @@ def register(subparsers) -> None:
         "writes the image with the rectangle drawn in red (closing edges darker). "
         "Example: fvitgrasp predict runs/s/best.safetensors scene.png --out scene_grasp.png",
     )
-    p.add_argument("checkpoint", metavar="CHECKPOINT", help="a .safetensors checkpoint written by train")
+    p.add_argument("checkpoint", metavar="CHECKPOINT",
+                   help="a .safetensors checkpoint written by train, or a shipped name (drake-bin)")
     p.add_argument("image", metavar="IMAGE", help="RGB image file")
     p.add_argument("--out", default=None, metavar="X.png", help="write the drawn image here (default: none)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")

@@ -39,7 +39,8 @@ def register(subparsers) -> None:
     )
     p.add_argument("--object", default=None,
                    help=f"object for one episode (default 006_mustard_bottle); one of {OBJECTS_HELP}")
-    p.add_argument("--seed", type=int, default=0, help="seed of the object's random drop (default 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the object's random drop; with --trials the first seed (default 0)")
     p.add_argument("--trials", type=int, default=0,
                    help="run N seeded episodes over the objects instead of one (default 0: one episode)")
     p.add_argument("--objects", default=None,
@@ -47,8 +48,9 @@ def register(subparsers) -> None:
     p.add_argument("--method", default="geometric", choices=["geometric", "hybrid"],
                    help="grasp method (default geometric: antipodal search on the whole cloud; "
                         "hybrid: seeds only in the region --detector predicts)")
-    p.add_argument("--detector", type=Path, default=None,
-                   help="hybrid: grasp detector checkpoint (.safetensors + .json from fvitgrasp train)")
+    p.add_argument("--detector", default=None,
+                   help="hybrid: grasp detector, a checkpoint from fvitgrasp train or a shipped name "
+                        "(default: drake-bin, the detector trained on this station's scenes)")
     p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
     p.add_argument("--margin-px", type=float, default=12.0,
                    help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
@@ -151,39 +153,40 @@ def handle(args) -> int:
 
     if args.generate_dataset is not None:
         return _generate(args, objects)
-    region_search = _region_search(args)
-    seeder_factory = _hybrid_factory(args)
+    if args.objects and not args.trials:
+        raise ValueError("--objects chooses the objects of --trials (or --generate-dataset); "
+                         "one episode takes --object NAME")
+    proposer = _proposer(args)
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     episodes_path, summary_path = out / "episodes.json", out / "summary.json"
+    check_settings(out, run_settings(args, proposer), episodes_path)
 
     if not args.trials:
         name = args.object or "006_mustard_bottle"
         scenario = _scenario(args, name, args.seed)
         scenario.to_yaml(out / "scenario.yaml")
-        opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat,
-                              region_search=region_search)
-        rec = _run(run_episode, scenario, args.method, seeder_factory, options=opts)
+        opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
+        rec = run_episode(scenario, proposer, options=opts).to_dict()
         records = [r for r in _load_done(episodes_path)
                    if (r["object"], r["seed"], r["method"]) != (rec["object"], rec["seed"], rec["method"])]
         records.append(rec)
         write_json(episodes_path, records)
         write_json(summary_path, summarize(records))
-        write_json(out / f"summary_{args.method}.json",
-                   _method_summary(summarize, [r for r in records if r["method"] == args.method]))
+        write_json(out / f"summary_{proposer.name}.json", summarize([r for r in records if r["method"] == proposer.name]))
         _print_episode(rec)
         print(f"wrote {episodes_path}, {summary_path}" + (f" and {len(rec['pictures'])} pictures" if rec["pictures"] else ""))
         return 0
 
     from tqdm import tqdm
 
-    plan = [(objects[i % len(objects)], i // len(objects)) for i in range(args.trials)]
+    plan = trial_plan(objects, args.trials, args.seed)
     records = _load_done(episodes_path)
     done = {(r["object"], r["seed"], r["method"]) for r in records}
-    todo = [(o, s) for o, s in plan if (o, s, args.method) not in done]
+    todo = [(o, s) for o, s in plan if (o, s, proposer.name) not in done]
     if len(todo) < len(plan):
         print(f"resuming: {len(plan) - len(todo)} of {len(plan)} episodes already in {episodes_path}")
     tools = {}
@@ -193,21 +196,62 @@ def handle(args) -> int:
         layout = _layout_key(scenario)
         if layout not in tools:
             tools[layout] = EpisodeTools(scenario)
-        opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures,
-                              region_search=region_search)
-        rec = _run(run_episode, scenario, args.method, seeder_factory, tools=tools[layout], options=opts)
+        opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures)
+        rec = run_episode(scenario, proposer, tools=tools[layout], options=opts).to_dict()
         records.append(rec)
         write_json(episodes_path, records)
         ok = sum(r["success"] for r in records)
         bar.set_postfix_str(f"{ok}/{len(records)} ok")
-    selected = [r for r in records if (r["object"], r["seed"]) in set(plan) and r["method"] == args.method]
-    summary = _method_summary(summarize, selected)
+    selected = [r for r in records if (r["object"], r["seed"]) in set(plan) and r["method"] == proposer.name]
+    summary = summarize(selected)
     write_json(summary_path, summary)
-    write_json(out / f"summary_{args.method}.json", summary)
+    write_json(out / f"summary_{proposer.name}.json", summary)
     _plot_summary(out / "summary.png", summary, selected)
     _print_summary(summary)
     print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
     return 0
+
+
+def trial_plan(objects: list[str], n: int, first_seed: int = 0) -> list[tuple[str, int]]:
+    """Episode ``i`` of ``n``: object ``i % len(objects)``, drop seed ``first_seed + i // len(objects)``."""
+    if not objects:
+        raise ValueError("no objects to run (--objects was empty)")
+    return [(objects[i % len(objects)], first_seed + i // len(objects)) for i in range(n)]
+
+
+def run_settings(args, proposer) -> dict:
+    """Every setting that changes an episode's result, as recorded beside ``episodes.json``."""
+    import hashlib
+
+    settings = {"method": proposer.name, "drop": args.drop,
+                "scenario": None if args.scenario is None else hashlib.sha256(Path(args.scenario).read_bytes()).hexdigest()}
+    if proposer.name == "hybrid":
+        from fvitgrasp.pretrained import resolve_checkpoint
+
+        detector = resolve_checkpoint(args.detector)
+        settings.update(detector=hashlib.sha256(Path(detector).read_bytes()).hexdigest(),
+                        margin_px=args.margin_px, min_region_points=args.min_region_points,
+                        region_seeds=args.region_seeds)
+    return settings
+
+
+def check_settings(out: Path, settings: dict, episodes_path: Path) -> None:
+    """Refuse to add episodes run with other settings to an output folder (naming them);
+    record the settings of a new folder. One file per method, so both methods share a folder."""
+    from fvitgrasp.sim.episode import write_json
+
+    path = out / f"settings_{settings['method']}.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON ({exc}); move it away to start afresh") from None
+        changed = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+        if changed:
+            raise ValueError(f"{out} holds {settings['method']} episodes run with other settings "
+                             f"({', '.join(f'{k}: {old.get(k)!r} there, {settings.get(k)!r} now' for k in changed)}); "
+                             "use another --out or the same settings")
+    write_json(path, settings)
 
 
 def _generate(args, objects) -> int:
@@ -235,67 +279,33 @@ def _generate(args, objects) -> int:
     return 0
 
 
-def _hybrid_factory(args):
-    """None for the geometric method; for hybrid a function scenario -> HybridSeedMask with
-    the detector loaded once (and run once on a blank image, so torch's start-up is not timed
-    in the first episode)."""
+def _proposer(args):
+    """The grasp proposer of ``--method``; for hybrid the detector is loaded once (and run
+    once on a blank image, so torch's start-up is not timed in the first episode), before
+    any VTK render in this process."""
+    from fvitgrasp.sim.proposers import GeometricProposer, HybridProposer
+
+    hybrid_only = {"--detector": args.detector is not None, "--region-seeds": args.region_seeds is not None}
     if args.method != "hybrid":
-        if args.detector is not None:
-            raise ValueError("--detector is only used with --method hybrid")
-        return None
+        given = [k for k, v in hybrid_only.items() if v]
+        if given:
+            raise ValueError(f"{', '.join(given)} only apply to --method hybrid")
+        return GeometricProposer()
     if args.detector is None:
-        raise ValueError("--method hybrid needs --detector CKPT (a checkpoint written by fvitgrasp train)")
+        args.detector = "drake-bin"
     import numpy as np
 
     from fvitgrasp.inference import GraspDetector
-    from fvitgrasp.sim.hybrid import HybridSeedMask, HybridSettings
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+    from fvitgrasp.sim.hybrid import HybridSettings
 
+    if args.region_seeds is not None and args.region_seeds < 1:
+        raise ValueError(f"--region-seeds must be >= 1, found {args.region_seeds}")
     detector = GraspDetector.from_checkpoint(args.detector, device=args.detector_device)
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
-    return lambda scenario: HybridSeedMask(detector, scenario, settings)
-
-
-def _region_search(args):
-    """GraspSearchSettings of the hybrid's narrowed search (None: the defaults)."""
-    if args.region_seeds is None:
-        return None
-    if args.method != "hybrid":
-        raise ValueError("--region-seeds is only used with --method hybrid")
-    if args.region_seeds < 1:
-        raise ValueError(f"--region-seeds must be >= 1, found {args.region_seeds}")
-    from fvitgrasp.sim.grasping import GraspSearchSettings
-
-    return GraspSearchSettings(n_seeds=args.region_seeds)
-
-
-def _run(run_episode, scenario, method, seeder_factory, **kwargs) -> dict:
-    from fvitgrasp.sim.hybrid import summarize_log
-
-    if seeder_factory is None:
-        return run_episode(scenario, method, **kwargs).to_dict()
-    seeder = seeder_factory(scenario)
-    rec = run_episode(scenario, method, seed_mask_fn=seeder, **kwargs).to_dict()
-    rec["hybrid"] = summarize_log(seeder.log)
-    return rec
-
-
-def _method_summary(summarize, records: list[dict]) -> dict:
-    """``summarize`` plus, for hybrid records, how often the predicted region was used."""
-    import numpy as np
-
-    summary = summarize(records)
-    hyb = [r["hybrid"] for r in records if r.get("hybrid")]
-    if hyb:
-        t = np.array([h["t_predict_s"] for h in hyb], dtype=float)
-        summary["hybrid"] = {
-            "n_predictions": int(sum(h["n_predictions"] for h in hyb)),
-            "n_fallbacks": int(sum(h["n_fallbacks"] for h in hyb)),
-            "episodes_with_fallback": int(sum(h["n_fallbacks"] > 0 for h in hyb)),
-            "n_search_fallbacks": int(sum(r.get("n_region_fallbacks", 0) for r in records)),
-            "t_predict_s": {"mean": float(t.mean()), "median": float(np.median(t)), "max": float(t.max())},
-        }
-    return summary
+    search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
+    return HybridProposer(detector, settings, search=search)
 
 
 def _layout_key(scenario) -> str:
@@ -309,8 +319,12 @@ def _print_episode(rec: dict) -> None:
     outcome = "SUCCESS" if rec["success"] else "FAILURE"
     print(f"{rec['object']} seed {rec['seed']} ({rec['method']}): {outcome}"
           + (f": {rec['reason']}" if rec["reason"] else f": object resting in {rec['target_bin']}"))
-    print(f"  perception {rec['t_perception_s']:.3f} s | grasp search {rec['t_grasp_search_s']:.3f} s | "
+    print(f"  detector {rec['t_detector_s']:.3f} s | perception {rec['t_perception_s']:.3f} s "
+          f"(render {rec['t_render_s']:.3f}, cloud {rec['t_cloud_s']:.3f}) | grasp search {rec['t_grasp_search_s']:.3f} s | "
           f"motion planning {rec['t_planning_s']:.3f} s | start to plan {rec['t_start_to_plan_s']:.3f} s")
+    print(f"  {rec['n_points_processed']} depth pixels lifted, {rec['n_cloud_points']} cloud points, "
+          f"{rec['n_grasp_candidates']} candidates ({rec['n_feasible_grasps']} feasible)"
+          + (f", {rec['n_region_fallbacks']} fallback(s) to the whole bin" if rec.get("n_region_fallbacks") else ""))
     print(f"  execution: {rec['sim_time_s']:.2f} s simulated in {rec['t_execution_wall_s']:.2f} s wall; "
           f"episode wall {rec['t_wall_s']:.2f} s")
 
@@ -340,7 +354,7 @@ def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
     a.set_ylim(0, 1.05)
     a.set_ylabel("success rate")
     a.set_title(f"success {summary['success_rate']:.2f} over {summary['n_episodes']} episodes")
-    keys = ["t_perception_s", "t_grasp_search_s", "t_planning_s", "t_start_to_plan_s"]
+    keys = ["t_perception_s", "t_detector_s", "t_grasp_search_s", "t_planning_s", "t_start_to_plan_s"]
     b.boxplot([[r[k] for r in records] for k in keys], tick_labels=[k[2:-2] for k in keys])
     b.set_ylabel("wall time (s)")
     b.set_title("wall times per episode")

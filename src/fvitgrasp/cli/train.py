@@ -63,6 +63,9 @@ def register(subparsers) -> None:
     g.add_argument("--pretrained", default=None, metavar="PATH",
                    help="official LITv2 ImageNet checkpoint (litv2_s.pth) to initialise the "
                    "backbone (default: train from scratch)")
+    g.add_argument("--deform-impl", choices=("gather", "torchvision"), default=defaults.deform_impl,
+                   help="deformable token merging: gather (grid_sample + matmul, exact, ~2x faster to "
+                   f"train on a CPU) or torchvision's deform_conv2d (default: {defaults.deform_impl})")
     g = p.add_argument_group("protocol")
     g.add_argument("--split", choices=SPLIT_MODES, default=defaults.split,
                    help="cross-validation split: image-wise, object-wise, or all (every scene trains, "
@@ -156,6 +159,7 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         img_size=args.img_size,
         crop_size=args.crop_size,
         pretrained=args.pretrained,
+        deform_impl=args.deform_impl,
         epochs=epochs,
         max_steps=args.max_steps,
         batch_size=args.batch_size,

@@ -111,7 +111,9 @@ def domain_summary(images: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _fold_checkpoints(checkpoint: str | Path | Sequence[str | Path]) -> list[Path]:
     if isinstance(checkpoint, (str, Path)):
-        path = Path(checkpoint)
+        from fvitgrasp.pretrained import resolve_checkpoint
+
+        path = resolve_checkpoint(checkpoint)
         if path.is_dir():
             found = sorted(path.glob("fold*/best.safetensors"))
             if not found:

@@ -34,22 +34,39 @@ import numpy as np
 from fvitgrasp.atomic import write_bytes_atomic
 from fvitgrasp.sim.scenario import Scenario
 
-METHODS = ("geometric",)
+METHODS = ("geometric", "hybrid")
 
 
 @dataclass
 class EpisodeResult:
-    """The record of one episode (one row of ``episodes.json``)."""
+    """The record of one episode (one row of ``episodes.json``).
+
+    Wall times (s), summed over the pick attempts: ``t_render_s`` (the cameras' RGB-D),
+    ``t_cloud_s`` (lifting depth into the cloud the search uses: the whole bin, or the
+    detected region), ``t_perception_s`` (render + look + cloud: images to cloud),
+    ``t_detector_s`` (the detector's inference; 0 for geometry), ``t_grasp_search_s``
+    (antipodal sampling, scoring, Drake-side checks), ``t_method_s`` (cloud + detector +
+    search: the part the method changes), ``t_planning_s``; ``t_start_to_plan_s`` from the
+    start of the station simulation to the first completed plan (the paper's measure);
+    ``t_first_render_s`` the cold first render of a fresh station, paid before the clock
+    starts when the renderer is warmed up (``EpisodeOptions.warm_renderer``).
+    """
 
     object: str
     seed: int
     method: str
     success: bool
     reason: str
+    ungraspable: bool = False
+    t_render_s: float = 0.0
+    t_cloud_s: float = 0.0
     t_perception_s: float = 0.0
+    t_detector_s: float = 0.0
     t_grasp_search_s: float = 0.0
+    t_method_s: float = 0.0
     t_planning_s: float = 0.0
     t_start_to_plan_s: float = 0.0
+    t_first_render_s: float = 0.0
     t_wall_s: float = 0.0
     sim_time_s: float = 0.0
     t_execution_wall_s: float = 0.0
@@ -57,13 +74,16 @@ class EpisodeResult:
     source_bin: str = ""
     target_bin: str = ""
     n_cloud_points: int = 0
+    n_points_processed: int = 0          # depth pixels lifted into the world for the search
     n_grasp_candidates: int = 0
     n_feasible_grasps: int = 0
     grasp_rank: int = -1
     n_attempts: int = 0
     n_ik_solves: int = 0
     grasp_score: float = float("nan")
-    n_region_fallbacks: int = 0          # seeded searches that found nothing feasible -> whole cloud
+    n_region_fallbacks: int = 0          # hybrid: detected regions that gave nothing -> whole bin
+    object_extents: dict = field(default_factory=dict)
+    proposals: list = field(default_factory=list)
     X_WO_final: list = field(default_factory=list)
     pictures: dict = field(default_factory=dict)
 
@@ -74,23 +94,41 @@ class EpisodeResult:
                 d[k] = None
         return d
 
+    def add_proposal(self, proposal) -> None:
+        """Count one proposer call into the record."""
+        self.t_cloud_s += proposal.t_cloud_s
+        self.t_detector_s += proposal.t_detector_s
+        self.t_grasp_search_s += proposal.t_search_s
+        self.t_method_s += proposal.t_method_s
+        self.n_points_processed += proposal.n_points_processed
+        self.n_cloud_points = int(len(proposal.p_W))
+        self.n_grasp_candidates = len(proposal.found.grasps)
+        self.n_feasible_grasps = int(proposal.found.feasible.sum())
+        if proposal.fallback:
+            self.n_region_fallbacks += 1
+        self.proposals.append({"fallback": proposal.fallback, **proposal.info})
+
 
 @dataclass
 class EpisodeOptions:
-    """What to record: pictures (PNG) and a Meshcat replay (HTML) into ``out_dir``."""
+    """What to record: pictures (PNG) and a Meshcat replay (HTML) into ``out_dir``; how hard
+    to try.
+
+    ``warm_renderer``: render once before the clock starts (a station that runs many picks
+    has a warm renderer); the cold render's time is recorded apart (``t_first_render_s``).
+    """
 
     out_dir: Path | None = None
     pictures: bool = False
     meshcat_html: bool = False
     warmup_time: float = 0.2
+    warm_renderer: bool = True
     max_plan_attempts: int = 8           # grasp candidates tried by the planner per pick
     max_pick_attempts: int = 3           # picks tried while the object is still in the source bin
-    min_object_points: int = 30
+    min_object_points: int = 30          # of the look's sparse points (every 2nd pixel)
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
                                          # may keep rolling slowly on a frictionless-rolling floor)
     max_extra_settle_time: float = 3.0   # s of extra simulation to let it come to rest
-    region_search: object | None = None  # GraspSearchSettings for a narrowed (seed_mask) search,
-                                         # e.g. fewer seeds in a detector's region; None = defaults
 
 
 class EpisodeTools:
@@ -118,70 +156,115 @@ def _quiet_drake() -> None:
     logging.getLogger("drake").setLevel(logging.ERROR)
 
 
-def run_episode(scenario: Scenario, method: str = "geometric", *, tools: EpisodeTools | None = None,
-                options: EpisodeOptions | None = None, seed_mask_fn=None) -> EpisodeResult:
-    """Run one episode of ``scenario`` and return its record (never raises for a failed pick).
+class _Episode:
+    """One episode's station simulation and the steps of the state machine."""
 
-    ``seed_mask_fn(observation) -> (N,) bool | None`` narrows where grasps are seeded (the
-    hook for a learned method, see :mod:`fvitgrasp.sim.hybrid`); ``None`` is the geometric
-    baseline. When a narrowed search finds no feasible grasp the whole cloud is searched
-    as well (counted in ``n_region_fallbacks``, and its time is part of the grasp search).
-    """
-    from pydrake.systems.analysis import Simulator
+    def __init__(self, scenario: Scenario, tools: EpisodeTools, opts: EpisodeOptions, rec: EpisodeResult):
+        from pydrake.systems.analysis import Simulator
 
-    from fvitgrasp.sim import perception
-    from fvitgrasp.sim.grasping import search_grasps
-    from fvitgrasp.sim.station import build_station, settle_object
+        from fvitgrasp.sim.station import build_station, settle_object
 
-    if method not in METHODS and seed_mask_fn is None:
-        raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
-    _quiet_drake()
-    opts = options or EpisodeOptions()
-    t_episode = time.perf_counter()
-    rec = EpisodeResult(scenario.object, scenario.seed, method, False, "")
-    tools = tools or EpisodeTools(scenario)
-    rng = np.random.default_rng([scenario.seed, 1])
+        self.scenario, self.tools, self.opts, self.rec = scenario, tools, opts, rec
+        t0 = time.perf_counter()
+        X_WO = settle_object(scenario)
+        rec.t_settle_wall_s = time.perf_counter() - t0
+        self.meshcat = None
+        if opts.meshcat_html:
+            from pydrake.geometry import Meshcat
 
-    t0 = time.perf_counter()
-    X_WO = settle_object(scenario)
-    rec.t_settle_wall_s = time.perf_counter() - t0
+            self.meshcat = Meshcat()
+        self.station = build_station(scenario, X_WO, meshcat=self.meshcat, include_picture=opts.pictures)
+        self.sim = Simulator(self.station.diagram)
+        self.ctx = self.sim.get_mutable_context()
+        if self.meshcat is not None:
+            self.meshcat.StartRecording(set_visualizations_while_recording=False)
+        self.plant = self.station.plant
+        self.plant_ctx = self.plant.GetMyContextFromRoot(self.ctx)
+        self.data: dict = {}  # what the pictures are drawn from
+        self.pictures: dict[str, str] = {}
 
-    meshcat = None
-    if opts.meshcat_html:
-        from pydrake.geometry import Meshcat
+    # -- looking --------------------------------------------------------------------------
+    def look(self, bin_name: str):
+        """Render ``bin_name``'s camera and find the object's sparse points in it."""
+        from fvitgrasp.sim import perception
 
-        meshcat = Meshcat()
-    station = build_station(scenario, X_WO, meshcat=meshcat, include_picture=opts.pictures)
-    sim = Simulator(station.diagram)
-    ctx = sim.get_mutable_context()
-    if meshcat is not None:
-        meshcat.StartRecording(set_visualizations_while_recording=False)
-    plant = station.plant
-    plant_ctx = plant.GetMyContextFromRoot(ctx)
-    pictures: dict[str, str] = {}
-    data: dict = {}  # what the pictures are drawn from: observation, grasps, frames
+        t0 = time.perf_counter()
+        view = perception.look(self.station, self.ctx, bin_name)
+        t1 = time.perf_counter()
+        points = perception.object_points(view)
+        t2 = time.perf_counter()
+        self.rec.t_render_s += t1 - t0
+        self.rec.t_perception_s += t2 - t0
+        return view, points
 
-    def _is_resting() -> bool:
-        v = plant.EvalBodySpatialVelocityInWorld(plant_ctx, station.handles.object_body)
-        return bool(np.linalg.norm(v.translational()) < opts.resting_speed)
+    def picture(self, key: str) -> None:
+        from fvitgrasp.sim import perception
 
-    def finish(reason: str = "") -> EpisodeResult:
-        rec.sim_time_s = float(ctx.get_time())
-        X_final = plant.EvalBodyPoseInWorld(plant_ctx, station.handles.object_body).GetAsMatrix4()
-        rec.X_WO_final = np.round(X_final, 5).tolist()
+        if self.opts.pictures:
+            self.data[key] = perception.render(self.station, self.ctx, self.scenario.picture_camera.name)[0]
+
+    def object_pose(self) -> np.ndarray:
+        return self.plant.EvalBodyPoseInWorld(self.plant_ctx, self.station.handles.object_body).GetAsMatrix4()
+
+    def resting(self) -> bool:
+        v = self.plant.EvalBodySpatialVelocityInWorld(self.plant_ctx, self.station.handles.object_body)
+        return bool(np.linalg.norm(v.translational()) < self.opts.resting_speed)
+
+    # -- planning and moving --------------------------------------------------------------
+    def plan(self, proposal, source: str, target: str):
+        """The first of the best candidates that plans, or (None, reasons)."""
+        rec, found = self.rec, proposal.found
+        rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
+        q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
+        reasons = []
+        for rank in found.order[: self.opts.max_plan_attempts]:
+            X_WG = found.grasps.X_WG[rank]
+            hang = X_WG[2, 3] - proposal.p_W[:, 2].min()  # how far the object reaches below G
+            lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
+            candidate = self.tools.planner.plan_pick_and_place(X_WG, q_now, self.ctx.get_time(), source,
+                                                               target, lift_z)
+            rec.n_ik_solves += candidate.n_ik_solves
+            if candidate.success:
+                rec.grasp_rank, rec.grasp_score = int(rank), float(found.grasps.score[rank])
+                return candidate, reasons
+            reasons.append(candidate.reason)
+        return None, reasons
+
+    def execute(self, plan) -> None:
+        t0 = time.perf_counter()
+        self.station.iiwa_source.UpdateTrajectory(plan.q_traj)
+        self.station.wsg_source.UpdateTrajectory(plan.wsg_traj)
+        if self.opts.pictures:
+            self.sim.AdvanceTo(plan.times["lift"])
+            self.picture("during")
+        self.sim.AdvanceTo(plan.t_end + self.scenario.timings.final_settle_time)
+        self.rec.t_execution_wall_s += time.perf_counter() - t0
+
+    def return_home(self, previous_plan) -> None:
+        """After a failed pick: back home (via above the target bin), gripper open."""
+        planner = self.tools.planner
+        home = np.asarray(self.scenario.iiwa_home, dtype=float)
+        q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
+        traj, t_home = planner.joint_path([q_now, previous_plan.keyframes["preplace"], home], self.ctx.get_time())
+        self.station.iiwa_source.UpdateTrajectory(traj)
+        self.station.wsg_source.UpdateTrajectory(planner.hold_open(self.ctx.get_time(), t_home))
+        self.sim.AdvanceTo(t_home + 0.3)
+
+    # -- the end ----------------------------------------------------------------------------
+    def finish(self, reason: str, t_episode: float) -> EpisodeResult:
+        rec, opts, ctx = self.rec, self.opts, self.ctx
         if not reason:
-            resting = _is_resting()
+            resting = self.resting()
             t_limit = ctx.get_time() + opts.max_extra_settle_time
             while not resting and ctx.get_time() < t_limit - 1e-9:  # e.g. a can still rolling
-                sim.AdvanceTo(min(ctx.get_time() + 0.25, t_limit))
-                resting = _is_resting()
-            rec.sim_time_s = float(ctx.get_time())
-            X_final = plant.EvalBodyPoseInWorld(plant_ctx, station.handles.object_body).GetAsMatrix4()
-            rec.X_WO_final = np.round(X_final, 5).tolist()
-            inside = object_in_bin(scenario, rec.target_bin, X_final)
+                self.sim.AdvanceTo(min(ctx.get_time() + 0.25, t_limit))
+                resting = self.resting()
+            X_final = self.object_pose()
+            inside = object_in_bin(self.scenario, rec.target_bin, X_final)
             rec.success = bool(inside and resting)
             if not inside:
-                where = next((b.name for b in scenario.bins if object_in_bin(scenario, b.name, X_final)), None)
+                where = next((b.name for b in self.scenario.bins if object_in_bin(self.scenario, b.name, X_final)),
+                             None)
                 reason = (f"object ended in {where}, not in {rec.target_bin}" if where
                           else f"object ended outside both bins at {np.round(X_final[:3, 3], 3).tolist()}")
             elif not resting:
@@ -189,119 +272,112 @@ def run_episode(scenario: Scenario, method: str = "geometric", *, tools: Episode
             if reason and rec.n_attempts > 1:
                 reason = f"after {rec.n_attempts} pick attempts: {reason}"
         rec.reason = reason
-        if meshcat is not None:
-            meshcat.StopRecording()
-            meshcat.PublishRecording()
+        rec.sim_time_s = float(ctx.get_time())
+        rec.X_WO_final = np.round(self.object_pose(), 5).tolist()
+        if self.meshcat is not None:
+            self.meshcat.StopRecording()
+            self.meshcat.PublishRecording()
             if opts.out_dir is not None:
-                path = Path(opts.out_dir) / f"{scenario.object}_seed{scenario.seed}_meshcat.html"
-                write_bytes_atomic(path, meshcat.StaticHtml())
-                pictures["meshcat_html"] = path.name
+                path = Path(opts.out_dir) / f"{self.scenario.object}_seed{self.scenario.seed}_meshcat.html"
+                write_bytes_atomic(path, self.meshcat.StaticHtml())
+                self.pictures["meshcat_html"] = path.name
         if opts.pictures and opts.out_dir is not None:
-            pictures.update(_save_pictures(opts.out_dir, scenario, data))
-        rec.pictures = dict(pictures)
+            self.pictures.update(_save_pictures(opts.out_dir, self.scenario, self.data))
+        rec.pictures = dict(self.pictures)
         rec.t_wall_s = time.perf_counter() - t_episode
         return rec
 
-    # --- the station simulation starts: everything up to the plan is timed from here ----
-    t_start = time.perf_counter()
-    sim.AdvanceTo(opts.warmup_time)
-    rim = max(b.floor_height + b.inner_size[2] for b in scenario.bins)
-    source, target = scenario.bins[0].name, scenario.bins[1].name
-    home = np.asarray(scenario.iiwa_home, dtype=float)
-    previous_plan = None
 
+def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None = None,
+                options: EpisodeOptions | None = None) -> EpisodeResult:
+    """Run one episode of ``scenario`` and return its record (never raises for a failed pick).
+
+    ``proposer`` (:mod:`fvitgrasp.sim.proposers`; default the geometric one) is the only
+    part that differs between methods: it turns a bin's rendered view into grasp candidates.
+    The state machine: look into the first bin (the second if the first is empty); end as
+    ``ungraspable`` when no two-finger grasp can exist in the object's resting pose; propose;
+    plan; execute; look again, and pick again while the object is still in the source bin.
+    """
+    from fvitgrasp.geometry.graspability import assess_graspability
+    from fvitgrasp.geometry.gripper import WSG_50
+    from fvitgrasp.sim.proposers import GeometricProposer
+
+    proposer = proposer or GeometricProposer()
+    _quiet_drake()
+    opts = options or EpisodeOptions()
+    t_episode = time.perf_counter()
+    rec = EpisodeResult(scenario.object, scenario.seed, proposer.name, False, "")
+    ep = _Episode(scenario, tools or EpisodeTools(scenario), opts, rec)
+    rng = np.random.default_rng([scenario.seed, 1])
+    source, target = scenario.bins[0].name, scenario.bins[1].name
+    if opts.warm_renderer:
+        from fvitgrasp.sim import perception
+
+        t0 = time.perf_counter()
+        perception.look(ep.station, ep.ctx, source)
+        rec.t_first_render_s = time.perf_counter() - t0
+
+    t_start = time.perf_counter()  # the station simulation starts: the paper's clock
+    ep.sim.AdvanceTo(opts.warmup_time)
+    view, points = ep.look(source)
+    if len(points) < opts.min_object_points:  # first bin empty: look into the second one
+        view, points = ep.look(target)
+        source, target = target, source
+    rec.source_bin, rec.target_bin = source, target
+    ep.picture("before")
+    previous_plan = None
     for attempt in range(1, opts.max_pick_attempts + 1):
         rec.n_attempts = attempt
-        if previous_plan is not None:  # a failed pick: back home (via above the target bin)
-            q_now = plant.GetPositions(plant_ctx, station.handles.iiwa)
-            traj, t_home = tools.planner.joint_path(
-                [q_now, previous_plan.keyframes["preplace"], home], ctx.get_time())
-            station.iiwa_source.UpdateTrajectory(traj)
-            station.wsg_source.UpdateTrajectory(tools.planner.hold_open(ctx.get_time(), t_home))
-            sim.AdvanceTo(t_home + 0.3)
-
-        # look: the task state machine (first bin holds the object -> pick there, else the second)
-        t0 = time.perf_counter()
-        if attempt == 1:
-            obs = perception.observe_bin(station, ctx, source)
-            if len(obs.p_W) < opts.min_object_points:  # first bin empty: look into the second one
-                obs = perception.observe_bin(station, ctx, target)
-                source, target = target, source
-            rec.source_bin, rec.target_bin = source, target
-        else:
-            obs = recheck  # the look that found the object still in the source bin
-        rec.t_perception_s += time.perf_counter() - t0
-        rec.n_cloud_points = int(len(obs.p_W))
-        data["obs"] = obs
-        if opts.pictures and attempt == 1:
-            data["before"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
-        if len(obs.p_W) < opts.min_object_points:
+        if len(points) < opts.min_object_points:
             where = "either bin" if attempt == 1 else source
-            return finish(_attempt_reason(attempt, f"no object seen in {where} ({len(obs.p_W)} points)"))
-
-        t0 = time.perf_counter()
-        seed_mask = seed_mask_fn(obs) if seed_mask_fn is not None else None
-        found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker, seed_mask=seed_mask,
-                              settings=opts.region_search if seed_mask is not None else None)
-        if seed_mask is not None and not found.feasible.any():
-            # nothing feasible seeded in the narrowed region (e.g. only bin-colliding seeds
-            # there): search the whole cloud, as the geometric method does
-            rec.n_region_fallbacks += 1
-            found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, tools.checker)
-        rec.t_grasp_search_s += time.perf_counter() - t0
-        rec.n_grasp_candidates = len(found.grasps)
-        rec.n_feasible_grasps = int(found.feasible.sum())
-        data["grasps"] = found
-        if not found.feasible.any():
+            return ep.finish(_attempt_reason(attempt, f"no object seen in {where} ({len(points)} points)"), t_episode)
+        verdict = assess_graspability(points, WSG_50.pad_gap(), _floor_z(scenario, source))
+        rec.object_extents = {"min_width_m": round(verdict.min_width, 4), "max_width_m": round(verdict.max_width, 4),
+                              "height_m": round(verdict.height, 4)}
+        if not verdict.graspable:
+            rec.ungraspable = True
             if attempt == 1:
                 rec.t_start_to_plan_s = time.perf_counter() - t_start
-            return finish(_attempt_reason(attempt, found.reason))
+            return ep.finish(_attempt_reason(attempt, verdict.reason), t_episode)
+
+        proposal = proposer.propose(view, scenario, rng, ep.tools.checker)
+        rec.add_proposal(proposal)
+        rec.t_perception_s += proposal.t_cloud_s
+        ep.data.update(view=view, proposal=proposal)
+        if not proposal.found.feasible.any():
+            if attempt == 1:
+                rec.t_start_to_plan_s = time.perf_counter() - t_start
+            return ep.finish(_attempt_reason(attempt, proposal.found.reason), t_episode)
 
         t0 = time.perf_counter()
-        q_now = plant.GetPositions(plant_ctx, station.handles.iiwa)
-        plan = None
-        reasons = []
-        for rank in found.order[: opts.max_plan_attempts]:
-            X_WG = found.grasps.X_WG[rank]
-            hang = X_WG[2, 3] - obs.p_W[:, 2].min()  # how far the object reaches below G
-            lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
-            candidate = tools.planner.plan_pick_and_place(X_WG, q_now, ctx.get_time(), source, target, lift_z)
-            rec.n_ik_solves += candidate.n_ik_solves
-            if candidate.success:
-                plan, rec.grasp_rank = candidate, int(rank)
-                rec.grasp_score = float(found.grasps.score[rank])
-                break
-            reasons.append(candidate.reason)
+        plan, reasons = ep.plan(proposal, source, target)
         rec.t_planning_s += time.perf_counter() - t0
         if attempt == 1:
             rec.t_start_to_plan_s = time.perf_counter() - t_start
         if plan is None:
             common = max(set(reasons), key=reasons.count)
-            return finish(_attempt_reason(
-                attempt, f"no feasible motion plan for {len(reasons)} grasp candidates (most often: {common})"))
-        data["plan"] = plan
-        data["X_WG"] = found.grasps.X_WG[rec.grasp_rank]
+            return ep.finish(_attempt_reason(
+                attempt, f"no feasible motion plan for {len(reasons)} grasp candidates (most often: {common})"),
+                t_episode)
+        ep.data.update(plan=plan, X_WG=proposal.found.grasps.X_WG[rec.grasp_rank])
 
-        # --- execute -----------------------------------------------------------------------
-        t0 = time.perf_counter()
-        station.iiwa_source.UpdateTrajectory(plan.q_traj)
-        station.wsg_source.UpdateTrajectory(plan.wsg_traj)
-        if opts.pictures:
-            sim.AdvanceTo(plan.times["lift"])
-            data["during"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
-        sim.AdvanceTo(plan.t_end + scenario.timings.final_settle_time)
-        rec.t_execution_wall_s += time.perf_counter() - t0
+        ep.execute(plan)
         previous_plan = plan
         # look again with the source bin's camera (the arm is over the target bin now): an
         # object still seen there slipped out of the gripper and is picked again
-        t0 = time.perf_counter()
-        recheck = perception.observe_bin(station, ctx, source)
-        rec.t_perception_s += time.perf_counter() - t0
-        if len(recheck.p_W) < opts.min_object_points:
+        view, points = ep.look(source)
+        if len(points) < opts.min_object_points:
             break  # placed (finish() checks it rests in the target) or lost elsewhere
-    if opts.pictures:
-        data["after"] = perception.render(station, ctx, scenario.picture_camera.name)[0]
-    return finish()
+        if attempt < opts.max_pick_attempts:
+            ep.return_home(previous_plan)
+            view, points = ep.look(source)
+    ep.picture("after")
+    return ep.finish("", t_episode)
+
+
+def _floor_z(scenario: Scenario, bin_name: str) -> float:
+    spec = scenario.bin(bin_name)
+    return float(spec.X_WB()[2, 3] + spec.floor_height)
 
 
 def _attempt_reason(attempt: int, reason: str) -> str:
@@ -329,7 +405,9 @@ def _save_fig(path: Path, fig) -> None:
 
 
 def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
-    """Write camera RGB/depth, the cloud with the chosen grasp and the picture-camera frames."""
+    """Write camera RGB/depth, the cloud with the chosen grasp and the picture-camera frames;
+    for a detector's proposal also the image with the predicted region and the region's
+    cloud beside the whole bin's."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -338,22 +416,24 @@ def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
     out = Path(out_dir)
     stem = f"{scenario.object}_seed{scenario.seed}"
     names: dict[str, str] = {}
-    obs = data.get("obs")
-    if obs is not None:
-        _save_png(out / f"{stem}_rgb.png", obs.rgb)
+    view, proposal = data.get("view"), data.get("proposal")
+    if view is not None:
+        _save_png(out / f"{stem}_rgb.png", view.rgb)
         names["rgb"] = f"{stem}_rgb.png"
         fig, ax = plt.subplots(figsize=(6.4, 4.8))
-        d = np.where(np.isfinite(obs.depth) & (obs.depth > 0), obs.depth, np.nan)
+        d = np.where(np.isfinite(view.depth) & (view.depth > 0), view.depth, np.nan)
         im = ax.imshow(d, cmap="viridis")
         fig.colorbar(im, ax=ax, label="depth (m)")
-        ax.set_title(f"{obs.camera_name} depth")
+        ax.set_title(f"{view.camera_name} depth")
         ax.axis("off")
         _save_fig(out / f"{stem}_depth.png", fig)
         plt.close(fig)
         names["depth"] = f"{stem}_depth.png"
-        if len(obs.p_W):
-            names["cloud"] = _plot_cloud(out / f"{stem}_cloud_grasp.png", obs, data.get("X_WG"),
-                                         data.get("grasps"))
+    if proposal is not None and len(proposal.p_W):
+        names["cloud"] = _plot_cloud(out / f"{stem}_cloud_grasp.png", proposal.p_W, data.get("X_WG"),
+                                     proposal.found)
+        if view is not None and proposal.info.get("region_corners"):
+            names["region"] = _plot_region(out / f"{stem}_region.png", view, proposal)
     for key in ("before", "during", "after"):
         if key in data:
             _save_png(out / f"{stem}_{key}.png", data[key])
@@ -361,14 +441,54 @@ def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
     return names
 
 
-def _plot_cloud(path: Path, obs, X_WG, grasps) -> str:
+def _plot_region(path: Path, view, proposal) -> str:
+    """Three panels: the camera image with the predicted rectangle and its grown region, the
+    region's pixel mask, and the region's cloud (searched) over the whole bin's (not built)."""
+    import matplotlib.pyplot as plt
+
+    from fvitgrasp.geometry.rects import GraspRects
+    from fvitgrasp.sim.perception import polygon_pixels, view_cloud
+
+    H, W = view.depth.shape[:2]
+    corners = np.asarray(proposal.info["region_corners"], dtype=float)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    axes[0].imshow(view.rgb)
+    if proposal.info.get("rect") is not None:
+        rect = GraspRects(np.asarray([proposal.info["rect"]])).corners()[0]
+        axes[0].fill(*rect.T, fill=False, ec="red", lw=1.5, label="predicted grasp")
+    for poly in corners:
+        axes[0].fill(*poly.T, fill=False, ec="yellow", lw=1.2, ls="--", label="region (grown)")
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[0].set_title("detector on the camera image")
+    mask = np.zeros((H, W), dtype=bool)
+    u, v = polygon_pixels(corners, W, H)
+    mask[v, u] = True
+    axes[1].imshow(mask, cmap="gray")
+    axes[1].set_title(f"region mask ({int(mask.sum())} px of {H * W})")
+    whole, _, _ = view_cloud(view)
+    axes[2].scatter(whole[:, 0], whole[:, 1], s=1, c="0.75", label=f"whole bin ({len(whole)} pts, not built)")
+    axes[2].scatter(proposal.p_W[:, 0], proposal.p_W[:, 1], s=2, c="tab:orange",
+                    label=f"region ({len(proposal.p_W)} pts, searched)")
+    axes[2].set_aspect("equal")
+    axes[2].set_xlabel("x_W (m)")
+    axes[2].set_ylabel("y_W (m)")
+    axes[2].legend(loc="best", fontsize=8)
+    axes[2].set_title("clouds, seen from above" + (f" - fallback: {proposal.fallback}" if proposal.fallback else ""))
+    for ax in axes[:2]:
+        ax.axis("off")
+    _save_fig(path, fig)
+    plt.close(fig)
+    return path.name
+
+
+def _plot_cloud(path: Path, p_W: np.ndarray, X_WG, grasps) -> str:
     import matplotlib.pyplot as plt
 
     from fvitgrasp.geometry.gripper import WSG_50
 
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    p = obs.p_W
+    p = p_W
     ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=2, c=p[:, 2], cmap="copper")
     if grasps is not None and len(grasps.grasps):
         for X in grasps.grasps.X_WG[grasps.feasible][:10]:
@@ -398,28 +518,50 @@ def _plot_cloud(path: Path, obs, X_WG, grasps) -> str:
 
 
 # ------------------------------------------------------------------------------ trials
+TIME_KEYS = ("t_render_s", "t_cloud_s", "t_perception_s", "t_detector_s", "t_grasp_search_s", "t_method_s",
+             "t_planning_s", "t_start_to_plan_s", "t_first_render_s", "t_wall_s", "sim_time_s",
+             "t_execution_wall_s")
+COUNT_KEYS = ("n_points_processed", "n_cloud_points", "n_grasp_candidates", "n_feasible_grasps",
+              "n_region_fallbacks")
+
+
+def _stats(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+            "max": float(v.max())}
+
+
 def summarize(records: list[dict]) -> dict:
-    """``summary.json``: success rate overall and per object, time statistics."""
+    """``summary.json``: success over all episodes and over the graspable ones (those not
+    ended as ``ungraspable``), per object, time and count statistics, failures by reason."""
     n = len(records)
+    graspable = [r for r in records if not r.get("ungraspable")]
     summary: dict = {"n_episodes": n,
-                     "success_rate": (sum(r["success"] for r in records) / n) if n else None}
+                     "success_rate": (sum(r["success"] for r in records) / n) if n else None,
+                     "n_graspable": len(graspable),
+                     "success_rate_graspable": (sum(r["success"] for r in graspable) / len(graspable))
+                     if graspable else None}
     per_object: dict = {}
     for r in records:
-        per_object.setdefault(r["object"], []).append(r["success"])
-    summary["per_object"] = {k: {"n": len(v), "success_rate": sum(v) / len(v)} for k, v in sorted(per_object.items())}
+        per_object.setdefault(r["object"], []).append(r)
+    summary["per_object"] = {}
+    for k, rows in sorted(per_object.items()):
+        g = [r for r in rows if not r.get("ungraspable")]
+        summary["per_object"][k] = {"n": len(rows), "success_rate": sum(r["success"] for r in rows) / len(rows),
+                                    "n_graspable": len(g),
+                                    "success_rate_graspable": sum(r["success"] for r in g) / len(g) if g else None}
     times = {}
-    for key in ("t_perception_s", "t_grasp_search_s", "t_planning_s", "t_start_to_plan_s", "t_wall_s",
-                "sim_time_s", "t_execution_wall_s"):
-        vals = np.array([r[key] for r in records if r.get(key) is not None], dtype=float)
-        if len(vals):
-            times[key] = {"mean": float(vals.mean()), "median": float(np.median(vals)),
-                          "p95": float(np.percentile(vals, 95)), "max": float(vals.max())}
-    gp = np.array([r["t_grasp_search_s"] + r["t_planning_s"] for r in records], dtype=float)
-    if len(gp):
-        times["t_grasp_search_plus_planning_s"] = {
-            "mean": float(gp.mean()), "median": float(np.median(gp)),
-            "p95": float(np.percentile(gp, 95)), "max": float(gp.max())}
+    for key in TIME_KEYS:
+        vals = [r[key] for r in records if r.get(key) is not None]
+        if vals:
+            times[key] = _stats(vals)
+    if records:
+        times["t_grasp_search_plus_planning_s"] = _stats(
+            [r.get("t_detector_s", 0.0) + r["t_grasp_search_s"] + r["t_planning_s"] for r in records])
     summary["times"] = times
+    summary["counts"] = {key: _stats([r[key] for r in records]) for key in COUNT_KEYS
+                         if records and all(r.get(key) is not None for r in records)}
+    summary["n_fallbacks"] = int(sum(r.get("n_region_fallbacks", 0) for r in records))
     failures: dict = {}
     for r in records:
         if not r["success"]:

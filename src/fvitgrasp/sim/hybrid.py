@@ -1,20 +1,12 @@
-"""The hybrid method: a learned detector says *where* to grasp, geometry says *how*.
+"""The hybrid method's pieces: a learned detector says *where* to grasp, geometry says *how*.
 
 A :class:`GraspPredictor` (any object with ``predict(rgb) -> GraspRects`` or corners; in
 practice :class:`fvitgrasp.inference.GraspDetector`, which the CLI builds and passes in, so
 ``sim`` never imports torch) looks at the source camera's RGB image. Its best rectangle,
-enlarged by a margin, is lifted into the world: the cloud points whose image falls inside
-the region (:func:`fvitgrasp.geometry.camera.points_in_image_polygon`) and that lie in the
-region's world box between the bin's floor and rim
-(:func:`fvitgrasp.geometry.camera.region_world_box`) become the *seed mask* of the antipodal
-search (``run_episode(..., seed_mask_fn=...)``). The whole cloud still serves for collisions
-and scoring; only the seeds are narrowed. When the region holds fewer than ``min_points``
-cloud points (a prediction beside the object) the search falls back to the whole cloud, and
-the log says so.
-
-The detector's inference runs inside the episode's grasp-search timer (the seed mask is
-computed there), so ``t_grasp_search_s`` of the hybrid includes it and is comparable with the
-geometric method's; :attr:`HybridSeedMask.log` also records it separately.
+grown by a margin (:func:`region_corners`), is the region whose depth pixels
+:class:`fvitgrasp.sim.proposers.HybridProposer` lifts into the world (between the bin's
+floor and rim) and searches for antipodal grasps; with too few points there it searches the
+whole bin instead.
 
 Process order matters: load the detector (import torch / torchvision) *before* the first
 VTK render in the process. Importing torchvision after Drake's VTK renderer has drawn (with
@@ -24,17 +16,14 @@ bring an LLVM). ``fvitgrasp simulate --method hybrid`` loads the detector first.
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from fvitgrasp.geometry.camera import points_in_image_polygon, region_world_box
 from fvitgrasp.geometry.rects import GraspRects
-from fvitgrasp.sim.scenario import Scenario
 
-__all__ = ["GraspPredictor", "HybridSettings", "HybridSeedMask", "region_corners"]
+__all__ = ["GraspPredictor", "HybridSettings", "as_rects", "region_corners"]
 
 
 @runtime_checkable
@@ -64,7 +53,7 @@ class HybridSettings:
     n_rects: int = 1
 
 
-def _as_rects(pred) -> GraspRects:
+def as_rects(pred) -> GraspRects:
     if isinstance(pred, GraspRects):
         return pred
     arr = np.asarray(pred, dtype=float)
@@ -80,83 +69,3 @@ def region_corners(rects: GraspRects, settings: HybridSettings) -> np.ndarray:
     a[:, 3] = np.maximum(a[:, 3], settings.min_w_px) + 2 * settings.margin_px
     a[:, 4] = np.maximum(a[:, 4], settings.min_h_px) + 2 * settings.margin_px
     return GraspRects(a).corners()
-
-
-@dataclass
-class HybridSeedMask:
-    """``seed_mask_fn`` for :func:`fvitgrasp.sim.episode.run_episode`: the predictor's region
-    of the observed bin as a mask over the observation's cloud (``None`` = whole cloud).
-
-    Every call appends to :attr:`log`: ``t_predict_s``, ``t_region_s``, ``n_region_points``,
-    ``fallback`` (bool) with a ``reason``, the predicted rectangle and the world box.
-    """
-
-    predictor: GraspPredictor
-    scenario: Scenario
-    settings: HybridSettings = field(default_factory=HybridSettings)
-    log: list = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        if not callable(getattr(self.predictor, "predict", None)):
-            raise TypeError(f"predictor {type(self.predictor).__name__} has no predict(rgb) method")
-
-    def __call__(self, obs) -> np.ndarray | None:
-        entry: dict = {"bin": obs.bin_name}
-        t0 = time.perf_counter()
-        rects = _as_rects(self.predictor.predict(obs.rgb))
-        entry["t_predict_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        mask = self.mask(obs, rects, entry)
-        entry["t_region_s"] = time.perf_counter() - t0
-        self.log.append(entry)
-        return mask
-
-    def mask(self, obs, rects: GraspRects, entry: dict | None = None) -> np.ndarray | None:
-        """The seed mask for ``rects`` on ``obs`` (``None`` and ``entry['fallback']`` when
-        the region holds too few cloud points)."""
-        entry = {} if entry is None else entry
-        s = self.settings
-        p_W = np.asarray(obs.p_W)
-        rects = rects[: s.n_rects]
-        entry["rect"] = [round(float(x), 2) for x in rects.array[0]] if len(rects) else None
-        if len(rects) == 0:
-            entry.update(fallback=True, reason="the predictor returned no rectangle", n_region_points=0)
-            return None
-        spec = self.scenario.bin(obs.bin_name)
-        z_floor, z_rim = spec.floor_height, spec.floor_height + spec.inner_size[2]
-        # bin spec heights are in the bin frame; the bins stand on the ground (z_W of frame B)
-        z0 = float(spec.X_WB()[2, 3])
-        inside = np.zeros(len(p_W), dtype=bool)
-        boxes = []
-        for corners in region_corners(rects, s):
-            if not np.isfinite(corners).all():
-                continue
-            in_poly = points_in_image_polygon(p_W, corners, obs.intrinsics, obs.X_WC)
-            try:
-                lo, hi = region_world_box(corners, obs.intrinsics, obs.X_WC, z0 + z_floor, z0 + z_rim)
-            except ValueError as exc:  # a corner ray that never reaches the bin (above the horizon)
-                entry.setdefault("box_errors", []).append(str(exc))
-                continue
-            in_box = np.all((p_W >= lo) & (p_W <= hi), axis=1)
-            inside |= in_poly & in_box
-            boxes.append([lo.round(4).tolist(), hi.round(4).tolist()])
-        entry["world_boxes"] = boxes
-        n = int(inside.sum())
-        entry["n_region_points"] = n
-        if n < s.min_points:
-            entry.update(fallback=True,
-                         reason=f"predicted region holds {n} cloud points (< {s.min_points}): whole cloud used")
-            return None
-        entry["fallback"] = False
-        return inside
-
-
-def summarize_log(log: list[dict]) -> dict:
-    """A small record for ``episodes.json``: the calls, how many fell back, and the times."""
-    return {
-        "n_predictions": len(log),
-        "n_fallbacks": int(sum(bool(e.get("fallback")) for e in log)),
-        "t_predict_s": float(sum(e.get("t_predict_s", 0.0) for e in log)),
-        "t_region_s": float(sum(e.get("t_region_s", 0.0) for e in log)),
-        "calls": [{k: v for k, v in e.items() if k != "world_boxes"} for e in log],
-    }

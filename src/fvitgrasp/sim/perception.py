@@ -1,9 +1,17 @@
 """Rendering and point clouds of one bin: RGB + depth -> cropped, downsampled cloud with normals.
 
+Two steps, so that a method can decide which pixels become a cloud:
+
+- :func:`look` renders the camera that watches a bin (a :class:`BinView`: images and the
+  camera model), nothing more;
+- :func:`view_cloud` back-projects the view's depth -- every pixel, or only those of a
+  ``pixel_mask`` such as a detector's region -- keeps the points inside the bin's interior
+  (walls cut away with a small margin; heights bounded by the floor and the rim), then
+  downsamples and estimates normals. :func:`object_points` is its cheap cousin (every
+  ``stride``-th pixel, no downsampling, no normals) for "is the object here, how large".
+
 The numpy part (:func:`cloud_from_depth`) goes through ``fvitgrasp.geometry`` only and works
-the same for a real camera; the Drake part renders the station's ``RgbdSensor`` outputs.
-The crop keeps the points inside the bin's interior (walls and floor cut away with a small
-margin), so what remains is the object.
+the same for a real camera. :func:`observe_bin` does both steps for the whole bin.
 """
 
 from __future__ import annotations
@@ -12,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fvitgrasp.geometry.camera import CameraIntrinsics, depth_to_points_C, transform_points
+from fvitgrasp.geometry.camera import CameraIntrinsics, backproject, depth_to_points_C, transform_points
 from fvitgrasp.geometry.pointcloud import crop_box, estimate_normals, voxel_downsample
 from fvitgrasp.sim.scenario import BinSpec, CameraSpec
 
@@ -74,7 +82,13 @@ def cloud_from_depth(depth: np.ndarray, intrinsics: CameraIntrinsics, X_WC: np.n
     normals array is empty (N = 0 or the few points) and callers treat the bin as empty.
     """
     p_C, _ = depth_to_points_C(depth, intrinsics, depth_range[0], depth_range[1])
-    p_W = transform_points(X_WC, p_C)
+    return cloud_from_points(transform_points(X_WC, p_C), X_WC, lo_W, hi_W, settings)
+
+
+def cloud_from_points(p_W: np.ndarray, X_WC: np.ndarray, lo_W: np.ndarray, hi_W: np.ndarray,
+                      settings: CloudSettings):
+    """World points -> those inside [lo_W, hi_W], voxel-downsampled, with normals towards
+    the camera at X_WC (see :func:`cloud_from_depth`)."""
     p_W = p_W[crop_box(p_W, lo_W, hi_W)]
     n_raw = len(p_W)
     if n_raw == 0:
@@ -86,6 +100,92 @@ def cloud_from_depth(depth: np.ndarray, intrinsics: CameraIntrinsics, X_WC: np.n
     return p_W, n_W, n_raw
 
 
+@dataclass
+class BinView:
+    """One camera's rendered view of one bin: what every grasp method starts from."""
+
+    bin_name: str
+    camera_name: str
+    rgb: np.ndarray        # (H, W, 3) uint8
+    depth: np.ndarray      # (H, W) float32, metres, inf/0 invalid
+    intrinsics: CameraIntrinsics
+    X_WC: np.ndarray       # (4, 4)
+    crop_lo_W: np.ndarray  # the bin's interior box (floor to rim), shrunk by the margins
+    crop_hi_W: np.ndarray
+    depth_range: tuple[float, float] = (0.0, np.inf)
+
+
+def look(station, context, bin_name: str, settings: CloudSettings | None = None) -> BinView:
+    """Render the camera that watches ``bin_name`` (no point cloud yet)."""
+    settings = settings or CloudSettings()
+    scenario = station.scenario
+    spec = scenario.camera_for_bin(bin_name)
+    rgb, depth = render(station, context, spec.name)
+    lo, hi = bin_interior_box(scenario.bin(bin_name), settings.wall_margin, settings.floor_margin)
+    return BinView(bin_name, spec.name, rgb, depth, intrinsics_of(spec), spec.X_WC(), lo, hi,
+                   tuple(spec.depth_range))
+
+
+def object_points(view: BinView, stride: int = 2) -> np.ndarray:
+    """World points (N, 3) of every ``stride``-th pixel (in u and v) that lie inside the
+    bin's interior: no downsampling, no normals. Enough to tell whether the bin holds the
+    object and how large it is, at a fraction of a cloud's cost."""
+    d = np.asarray(view.depth)
+    sub = d[::stride, ::stride]
+    K = view.intrinsics
+    K_sub = CameraIntrinsics(sub.shape[1], sub.shape[0], K.fx / stride, K.fy / stride,
+                             K.cx / stride, K.cy / stride)
+    p_C, _ = depth_to_points_C(sub, K_sub, view.depth_range[0], view.depth_range[1])
+    p_W = transform_points(view.X_WC, p_C)
+    return p_W[crop_box(p_W, view.crop_lo_W, view.crop_hi_W)]
+
+
+def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates ``(u, v)`` (int arrays) of the image pixels whose centres fall inside
+    any of ``polygons_uv`` (each (M, 2), e.g. a grown grasp rectangle), clipped to the image.
+    Only each polygon's bounding box is visited, so the cost follows the region's size."""
+    import shapely
+
+    us, vs = [], []
+    for poly in polygons_uv:
+        poly = np.asarray(poly, dtype=float)
+        if len(poly) < 3 or not np.isfinite(poly).all():
+            continue
+        u0, v0 = np.maximum(np.floor(poly.min(axis=0)).astype(int), 0)
+        u1, v1 = np.minimum(np.ceil(poly.max(axis=0)).astype(int), [width - 1, height - 1])
+        if u1 < u0 or v1 < v0:
+            continue
+        uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
+        uu, vv = uu.ravel(), vv.ravel()
+        inside = shapely.intersects_xy(shapely.Polygon(poly), uu, vv)
+        us.append(uu[inside])
+        vs.append(vv[inside])
+    if not us:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    flat = np.unique(np.concatenate(vs) * width + np.concatenate(us))
+    return flat % width, flat // width
+
+
+def view_cloud(view: BinView, settings: CloudSettings | None = None,
+               pixels: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    """The view's cloud in world: ``(p_W, n_W, n_points_in_crop)``.
+
+    ``pixels`` ``(u, v)`` limits the back-projection to those pixels (the hybrid method's
+    detected region): only they are lifted, cropped (heights bounded by the bin's floor and
+    rim), downsampled and given normals. ``None``: the whole image.
+    """
+    settings = settings or CloudSettings()
+    if pixels is None:
+        return cloud_from_depth(view.depth, view.intrinsics, view.X_WC, view.crop_lo_W, view.crop_hi_W,
+                                settings, view.depth_range)
+    u, v = (np.asarray(a, dtype=int) for a in pixels)
+    z = np.asarray(view.depth)[v, u].astype(float)
+    lo_d, hi_d = view.depth_range
+    ok = np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)
+    p_W = transform_points(view.X_WC, backproject(u[ok], v[ok], z[ok], view.intrinsics))
+    return cloud_from_points(p_W, view.X_WC, view.crop_lo_W, view.crop_hi_W, settings)
+
+
 def render(station, context, camera_name: str) -> tuple[np.ndarray, np.ndarray]:
     """Render camera ``camera_name`` of the station at ``context``: (rgb uint8 HxWx3, depth HxW)."""
     rgb = station.diagram.GetOutputPort(f"{camera_name}.rgb").Eval(context).data[:, :, :3].copy()
@@ -94,13 +194,8 @@ def render(station, context, camera_name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def observe_bin(station, context, bin_name: str, settings: CloudSettings | None = None) -> BinObservation:
-    """Render the camera that watches ``bin_name`` and build the object's cloud in world."""
-    settings = settings or CloudSettings()
-    scenario = station.scenario
-    spec = scenario.camera_for_bin(bin_name)
-    rgb, depth = render(station, context, spec.name)
-    K = intrinsics_of(spec)
-    X_WC = spec.X_WC()
-    lo, hi = bin_interior_box(scenario.bin(bin_name), settings.wall_margin, settings.floor_margin)
-    p_W, n_W, n_raw = cloud_from_depth(depth, K, X_WC, lo, hi, settings, tuple(spec.depth_range))
-    return BinObservation(bin_name, spec.name, rgb, depth, K, X_WC, p_W, n_W, lo, hi, n_raw)
+    """Render the camera that watches ``bin_name`` and build the object's whole cloud in world."""
+    view = look(station, context, bin_name, settings)
+    p_W, n_W, n_raw = view_cloud(view, settings)
+    return BinObservation(view.bin_name, view.camera_name, view.rgb, view.depth, view.intrinsics, view.X_WC,
+                          p_W, n_W, view.crop_lo_W, view.crop_hi_W, n_raw)

@@ -62,6 +62,9 @@ class TrainConfig:
     img_size: int = 224
     crop_size: int = 360
     pretrained: str | None = None
+    # LITv2's deformable token merging: "gather" (bilinear grid_sample + matmul, exact, about
+    # twice as fast to train on a CPU) or "torchvision" (its deform_conv2d kernel)
+    deform_impl: str = "gather"
     # optimisation
     epochs: int = 100
     max_steps: int = -1
@@ -93,6 +96,8 @@ class TrainConfig:
             (self.split in SPLIT_MODES, f"split must be one of {SPLIT_MODES}, found {self.split!r}"),
             (self.head in HEAD_TYPES, f"head must be one of {HEAD_TYPES}, found {self.head!r}"),
             (self.loss in LOSSES, f"loss must be one of {LOSSES}, found {self.loss!r}"),
+            (self.deform_impl in ("gather", "torchvision"),
+             f"deform_impl must be 'gather' or 'torchvision', found {self.deform_impl!r}"),
             (self.positive in POSITIVE_MODES,
              f"positive must be one of {POSITIVE_MODES}, found {self.positive!r}"),
             (0 <= self.augment.colour_jitter < 1,

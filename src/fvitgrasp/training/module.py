@@ -75,12 +75,18 @@ class GraspLitModule(L.LightningModule):
         warmup_steps: int = 0,
         loss: str = "smooth_l1",
         pretrained: str | None = None,
+        deform_impl: str = "gather",
     ) -> None:
         super().__init__()
         if loss not in ("smooth_l1", "mse"):
             raise ValueError(f"loss must be 'smooth_l1' or 'mse', found {loss!r}")
         self.save_hyperparameters()
         self.model = create_model(model_name, head_type=head_type, img_size=img_size)
+        from fvitgrasp.models.litv2 import DeformConv2dPack
+
+        for m in self.model.modules():  # the same function either way; gather trains faster
+            if isinstance(m, DeformConv2dPack):
+                m.impl = deform_impl
         if pretrained:
             self.load_pretrained(pretrained)
         self.val_accuracy = MeanMetric()

@@ -162,6 +162,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         warmup_steps=config.warmup_steps,
         loss=config.loss,
         pretrained=None if resume_path else config.pretrained,
+        deform_impl=config.deform_impl,
     )
     metadata = {
         "fvitgrasp_version": __version__,

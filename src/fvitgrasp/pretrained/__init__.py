@@ -1,0 +1,50 @@
+"""Trained checkpoints shipped inside the package, found by name.
+
+``drake-bin``: FViT-Grasp (``fvit_grasp_xs``, ``rect_cossin`` head) trained on scenes
+rendered in Drake (one YCB object dropped anywhere in the station's source bin, seen by
+that bin's camera); its model card is ``docs/drake-bin.md``. Stored as fp16 safetensors
+with the config in the header (a JSON copy beside it), loaded as float32.
+
+Wherever the command line takes a checkpoint path it also takes one of these names
+(``fvitgrasp evaluate drake-bin``, ``predict drake-bin``, ``simulate --detector drake-bin``);
+in Python: ``GraspDetector.from_pretrained("drake-bin")``.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+__all__ = ["PRETRAINED", "pretrained_path", "resolve_checkpoint"]
+
+PRETRAINED: dict[str, str] = {
+    "drake-bin": "drake-bin.safetensors",
+}
+"""Shipped checkpoints: name -> file in this package folder."""
+
+
+def pretrained_path(name: str) -> Path:
+    """The file of shipped checkpoint ``name``; a ``ValueError`` listing the known names
+    for any other name, ``FileNotFoundError`` when the package was installed without it."""
+    if name not in PRETRAINED:
+        raise ValueError(f"unknown pretrained checkpoint {name!r}; known: {', '.join(sorted(PRETRAINED))}")
+    path = Path(str(resources.files(__name__).joinpath(PRETRAINED[name])))
+    if not path.is_file():
+        raise FileNotFoundError(f"pretrained checkpoint {name!r} is missing from the installed package ({path})")
+    return path
+
+
+def resolve_checkpoint(name_or_path: str | Path) -> Path:
+    """A checkpoint path from a path or a shipped name.
+
+    An existing path wins; a bare word without a folder or a suffix is taken as a name
+    (an unknown one lists the known names); anything else is returned as a path, for the
+    loader to report.
+    """
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    text = str(name_or_path)
+    if text in PRETRAINED or (len(path.parts) == 1 and not path.suffix):
+        return pretrained_path(text)
+    return path

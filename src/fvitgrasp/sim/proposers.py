@@ -1,0 +1,155 @@
+"""Grasp proposers: the one place where the geometric and the hybrid method differ.
+
+A proposer takes the rendered RGB-D view of a bin (:class:`~fvitgrasp.sim.perception.BinView`)
+and returns grasp candidates checked against the bins (:class:`Proposal`). The episode's
+state machine (look, propose, plan, execute, verify) calls it and never asks which method
+it is.
+
+- :class:`GeometricProposer`: the whole bin's cloud (every depth pixel inside the bin),
+  normals, antipodal search on it.
+- :class:`HybridProposer`: the detector runs on the RGB image *first*; only the depth
+  pixels inside its predicted rectangle (grown by a margin) are lifted into the world, with
+  heights bounded by the bin's floor and rim (the paper's Z bound), downsampled and given
+  normals; the antipodal search and its checks run on that small cloud. The bins' walls and
+  floor the checks need come from the scenario's geometry, not from discarded points. When
+  the region holds too few points, or no feasible grasp, the whole bin is searched as the
+  geometric method does, and the proposal says so (``fallback``).
+
+The predictor is passed in (anything with ``predict(rgb) -> GraspRects``; in practice
+:class:`fvitgrasp.inference.GraspDetector`), so ``sim`` never imports torch. Load it *before*
+the first VTK render in a process (see :mod:`fvitgrasp.sim.hybrid`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from fvitgrasp.sim.hybrid import HybridSettings, as_rects, region_corners
+from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, view_cloud
+
+__all__ = ["Proposal", "GraspProposer", "GeometricProposer", "HybridProposer"]
+
+
+@dataclass
+class Proposal:
+    """What a proposer found on one view, and what it cost.
+
+    ``found`` is the search result (candidates best first, which are feasible); ``p_W`` /
+    ``n_W`` the cloud it searched; times in seconds of wall clock: ``t_cloud_s`` (lifting,
+    downsampling, normals), ``t_detector_s`` (the predictor's inference, 0 for geometry),
+    ``t_search_s`` (antipodal sampling, scoring and the Drake-side checks).
+    """
+
+    found: object
+    p_W: np.ndarray
+    n_W: np.ndarray
+    t_cloud_s: float = 0.0
+    t_detector_s: float = 0.0
+    t_search_s: float = 0.0
+    n_points_processed: int = 0   # depth pixels lifted into the world
+    fallback: str = ""            # why the whole bin was searched after all (empty: it was not)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def t_method_s(self) -> float:
+        """The part the method changes: cloud building plus grasp search, inference included."""
+        return self.t_cloud_s + self.t_detector_s + self.t_search_s
+
+
+class GraspProposer(Protocol):
+    """``propose(view, scenario, rng, checker) -> Proposal``; ``name`` labels the records."""
+
+    name: str
+
+    def propose(self, view: BinView, scenario, rng: np.random.Generator, checker) -> Proposal: ...
+
+
+def _whole_bin(view: BinView, scenario, rng, checker, cloud: CloudSettings, search) -> Proposal:
+    from fvitgrasp.sim.grasping import search_grasps
+
+    t0 = time.perf_counter()
+    p_W, n_W, n_raw = view_cloud(view, cloud)
+    t1 = time.perf_counter()
+    found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=search)
+    t2 = time.perf_counter()
+    n_pixels = int(np.isfinite(view.depth).sum())
+    return Proposal(found, p_W, n_W, t1 - t0, 0.0, t2 - t1, n_pixels)
+
+
+@dataclass
+class GeometricProposer:
+    """Antipodal search on the whole bin's cloud."""
+
+    cloud: CloudSettings = field(default_factory=CloudSettings)
+    search: object | None = None  # GraspSearchSettings; None = defaults
+    name: str = "geometric"
+
+    def propose(self, view: BinView, scenario, rng: np.random.Generator, checker) -> Proposal:
+        return _whole_bin(view, scenario, rng, checker, self.cloud, self.search)
+
+
+@dataclass
+class HybridProposer:
+    """Detector region first, then the antipodal search on that region's cloud only.
+
+    ``search`` are the search settings inside the region (default: the geometric search's);
+    the whole-bin fallback uses the defaults.
+    """
+
+    predictor: object
+    settings: HybridSettings = field(default_factory=HybridSettings)
+    cloud: CloudSettings = field(default_factory=CloudSettings)
+    search: object | None = None
+    name: str = "hybrid"
+
+    def __post_init__(self) -> None:
+        if not callable(getattr(self.predictor, "predict", None)):
+            raise TypeError(f"predictor {type(self.predictor).__name__} has no predict(rgb) method")
+
+    def region(self, view: BinView) -> tuple[np.ndarray, np.ndarray, dict]:
+        """The predicted rectangles grown to the region: corners (N, 4, 2), and the time."""
+        t0 = time.perf_counter()
+        rects = as_rects(self.predictor.predict(view.rgb))[: self.settings.n_rects]
+        t_detector = time.perf_counter() - t0
+        corners = region_corners(rects, self.settings) if len(rects) else np.zeros((0, 4, 2))
+        info = {"rect": [round(float(x), 2) for x in rects.array[0]] if len(rects) else None,
+                "region_corners": np.round(corners, 1).tolist()}
+        return corners, np.asarray(t_detector), info
+
+    def propose(self, view: BinView, scenario, rng: np.random.Generator, checker) -> Proposal:
+        from fvitgrasp.sim.grasping import search_grasps
+
+        corners, t_detector, info = self.region(view)
+        t0 = time.perf_counter()
+        H, W = view.depth.shape[:2]
+        u, v = polygon_pixels(corners, W, H)
+        p_W, n_W, n_raw = view_cloud(view, self.cloud, pixels=(u, v))
+        t1 = time.perf_counter()
+        info["n_region_points"] = int(len(p_W))
+        proposal = None
+        reason = ""
+        if len(corners) == 0:
+            reason = "the detector returned no rectangle"
+        elif len(p_W) < self.settings.min_points:
+            reason = f"the detected region holds {len(p_W)} cloud points (< {self.settings.min_points})"
+        else:
+            found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search)
+            t2 = time.perf_counter()
+            proposal = Proposal(found, p_W, n_W, t1 - t0, float(t_detector), t2 - t1, int(len(u)), info=info)
+            if not found.feasible.any():
+                reason = "no feasible grasp in the detected region"
+        if not reason:
+            return proposal
+        whole = _whole_bin(view, scenario, rng, checker, self.cloud, None)
+        spent = proposal if proposal is not None else Proposal(None, p_W, n_W, t1 - t0, float(t_detector))
+        whole.t_cloud_s += spent.t_cloud_s
+        whole.t_search_s += spent.t_search_s
+        whole.t_detector_s = spent.t_detector_s
+        whole.n_points_processed += int(len(u))
+        whole.fallback = reason
+        whole.info = info
+        return whole
