@@ -14,7 +14,7 @@ export FVITGRASP_DRAKE_MODELS
 .PHONY: demo test test-fast install clean help
 
 help:
-	@echo "make demo       create .venv, install, run a seeded pick-and-place episode into $(OUT)"
+	@echo "make demo       create .venv, install, run a seeded hybrid pick-and-place episode (shipped detector) into $(OUT)"
 	@echo "make test       create .venv, install, run the test suite"
 	@echo "make test-fast  the test suite without tests marked slow"
 
@@ -27,7 +27,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/fvitgrasp simulate --object 006_mustard_bottle --seed 3 --out $(OUT)
+	$(BIN)/fvitgrasp simulate --method hybrid --object 006_mustard_bottle --seed 3 --out $(OUT)
 	@echo "demo: pictures, Meshcat replay and episode records are in $(OUT)"
 
 test: $(STAMP)

@@ -136,3 +136,14 @@ def test_metadata_must_be_json(tmp_path):
     with pytest.raises(ValueError, match=r"offending keys: \['when'\]"):
         save_checkpoint(tmp_path / "c.safetensors", create_model("fvit_grasp_tiny"), {"when": object()})
     assert not (tmp_path / "c.safetensors").exists()
+
+
+def test_half_precision_checkpoint_loads_as_float32(tmp_path):
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin").eval()
+    full = save_checkpoint(tmp_path / "full.safetensors", model, {})
+    half = save_checkpoint(tmp_path / "half.safetensors", model, {"k": 2}, dtype=torch.float16)
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    loaded, meta = load_checkpoint(half)
+    assert meta == {"k": 2} and all(p.dtype == torch.float32 for p in loaded.parameters())
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(_x()), model(_x()), atol=5e-3, rtol=5e-3)

@@ -25,9 +25,12 @@ def test_one_episode_moves_the_object_to_the_other_bin(drake_models, tmp_path):
     assert rec["success"] is True, rec["reason"]
     assert (rec["source_bin"], rec["target_bin"]) == ("bin1", "bin2")
     assert summary["n_episodes"] == 1 and summary["success_rate"] == 1.0
-    for key in ("t_perception_s", "t_grasp_search_s", "t_planning_s", "t_start_to_plan_s", "t_wall_s"):
-        assert rec[key] > 0
-    assert rec["t_start_to_plan_s"] >= rec["t_perception_s"] + rec["t_grasp_search_s"] + rec["t_planning_s"]
+    for key in ("t_perception_s", "t_render_s", "t_cloud_s", "t_grasp_search_s", "t_planning_s",
+                "t_start_to_plan_s", "t_wall_s", "t_first_render_s"):
+        assert rec[key] > 0, key
+    assert rec["t_detector_s"] == 0 and rec["n_region_fallbacks"] == 0 and not rec["ungraspable"]
+    assert rec["t_method_s"] == pytest.approx(rec["t_cloud_s"] + rec["t_grasp_search_s"])
+    assert rec["n_points_processed"] > rec["n_cloud_points"] > 100
     # the object's final position lies inside bin2's interior (bin2 centre at (0, -0.58))
     x, y, z = (row[3] for row in rec["X_WO_final"][:3])
     assert abs(x) < 0.195 and abs(y + 0.58) < 0.265 and 0.015 < z < 0.225
@@ -43,3 +46,15 @@ def test_unknown_object_on_the_command_line(drake_models, tmp_path, capsys):
     assert main(["simulate", "--object", "banana", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert "unknown object 'banana'" in err and "006_mustard_bottle" in err
+
+
+@pytest.mark.slow
+def test_a_flat_cracker_box_ends_quickly_as_ungraspable(drake_models):
+    """Seed 0 drops the cracker box flat: both sides it shows are wider than the WSG opens."""
+    from fvitgrasp.sim.episode import run_episode
+    from fvitgrasp.sim.scenario import Scenario
+
+    rec = run_episode(Scenario("003_cracker_box", 0))
+    assert rec.ungraspable and not rec.success
+    assert rec.reason.startswith("ungraspable:") and rec.object_extents["min_width_m"] > 0.115
+    assert rec.t_planning_s == 0 and rec.n_grasp_candidates == 0 and rec.t_execution_wall_s == 0

@@ -32,7 +32,8 @@ def test_trials_resume_skips_done_episodes_and_summarises(drake_models, tmp_path
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["n_episodes"] == 4
     assert summary["success_rate"] == pytest.approx(0.75)
-    assert summary["per_object"]["009_gelatin_box"] == {"n": 2, "success_rate": 0.5}
+    assert summary["per_object"]["009_gelatin_box"] == {"n": 2, "success_rate": 0.5, "n_graspable": 2,
+                                                        "success_rate_graspable": 0.5}
     assert summary["per_object"]["004_sugar_box"]["success_rate"] == 1.0
     assert summary["times"]["t_grasp_search_plus_planning_s"]["max"] == pytest.approx(0.8)
     assert summary["failures"] == {"object ended in bin1, not in bin2": ["009_gelatin_box/seed0"]}
@@ -52,3 +53,42 @@ def test_corrupt_episodes_file_is_reported(drake_models, tmp_path, capsys):
     (tmp_path / "episodes.json").write_text("{not json")
     assert main(["simulate", "--trials", "1", "--out", str(tmp_path)]) == 1
     assert "episodes.json: not valid JSON" in capsys.readouterr().err
+
+
+def test_trial_plan_starts_at_the_given_seed():
+    from fvitgrasp.cli.simulate import trial_plan
+
+    assert trial_plan(["a", "b"], 5, 7) == [("a", 7), ("b", 7), ("a", 8), ("b", 8), ("a", 9)]
+    with pytest.raises(ValueError, match="no objects"):
+        trial_plan([], 3)
+
+
+def test_success_over_graspable_episodes():
+    from fvitgrasp.sim.episode import summarize
+
+    rows = [_record("003_cracker_box", 0, False, 0.1) | {"ungraspable": True, "reason": "ungraspable: wide"},
+            _record("003_cracker_box", 1, True, 0.1), _record("004_sugar_box", 0, True, 0.1)]
+    s = summarize(rows)
+    assert s["success_rate"] == pytest.approx(2 / 3) and s["n_graspable"] == 2 and s["success_rate_graspable"] == 1.0
+    assert s["per_object"]["003_cracker_box"]["success_rate_graspable"] == 1.0
+
+
+def test_rerun_with_other_settings_is_refused(drake_models, tmp_path, capsys):
+    from fvitgrasp.cli.main import main
+
+    done = [_record("004_sugar_box", 0, True, 0.1)]
+    (tmp_path / "episodes.json").write_text(json.dumps(done))
+    argv = ["simulate", "--trials", "1", "--objects", "004_sugar_box", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert main(argv + ["--drop", "whole-bin"]) == 1
+    err = capsys.readouterr().err
+    assert "run with other settings (drop: None there, 'whole-bin' now)" in err
+    assert json.loads((tmp_path / "episodes.json").read_text()) == done
+
+
+def test_objects_without_trials_is_an_error(drake_models, tmp_path, capsys):
+    from fvitgrasp.cli.main import main
+
+    assert main(["simulate", "--objects", "004_sugar_box", "--out", str(tmp_path)]) == 1
+    assert "--objects chooses the objects of --trials" in capsys.readouterr().err

@@ -14,7 +14,7 @@ import sys
 
 from fvitgrasp import __version__
 
-SUBCOMMAND_MODULES = ("dataset", "train", "evaluate", "predict", "benchmark", "simulate")
+SUBCOMMAND_MODULES = ("dataset", "train", "evaluate", "predict", "benchmark", "simulate", "compare")
 
 
 EXAMPLES = """\
@@ -26,6 +26,8 @@ examples:
   fvitgrasp predict runs/s/best.safetensors image.png --out prediction.png
   fvitgrasp benchmark --models fvit_grasp_s,resnet50 --device cpu --batch-sizes 1,8
   fvitgrasp simulate --object 006_mustard_bottle --seed 3 --out out/episode
+  fvitgrasp simulate --method hybrid --object 006_mustard_bottle --seed 3 --out out/hybrid
+  fvitgrasp compare --trials 60 --seed 100 --out out/compare
 
 'fvitgrasp COMMAND --help' describes each command.
 """

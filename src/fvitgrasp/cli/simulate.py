@@ -39,8 +39,9 @@ def register(subparsers) -> None:
     )
     p.add_argument("--object", default=None,
                    help=f"object for one episode (default 006_mustard_bottle); one of {OBJECTS_HELP}")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seed of the object's random drop; with --trials the first seed (default 0)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the object's random drop; with --trials the first seed "
+                        "(default: the --scenario file's, else 0)")
     p.add_argument("--trials", type=int, default=0,
                    help="run N seeded episodes over the objects instead of one (default 0: one episode)")
     p.add_argument("--objects", default=None,
@@ -146,8 +147,10 @@ def handle(args) -> int:
     if args.trials and args.object is not None:
         raise ValueError("give either --object (one episode) or --trials N, not both")
     objects = object_names()
-    if args.objects:
+    if args.objects is not None:
         objects = [o.strip() for o in args.objects.split(",") if o.strip()]
+        if not objects:
+            raise ValueError(f"--objects {args.objects!r} names no object; one or more of {OBJECTS_HELP}")
         for o in objects:
             get_object(o)
 
@@ -165,9 +168,11 @@ def handle(args) -> int:
     episodes_path, summary_path = out / "episodes.json", out / "summary.json"
     check_settings(out, run_settings(args, proposer), episodes_path)
 
+    file_object, file_seed = _scenario_file_choice(args)
     if not args.trials:
-        name = args.object or "006_mustard_bottle"
-        scenario = _scenario(args, name, args.seed)
+        name = args.object or file_object or "006_mustard_bottle"
+        seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 0)
+        scenario = _scenario(args, name, seed)
         scenario.to_yaml(out / "scenario.yaml")
         opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
         rec = run_episode(scenario, proposer, options=opts).to_dict()
@@ -183,7 +188,7 @@ def handle(args) -> int:
 
     from tqdm import tqdm
 
-    plan = trial_plan(objects, args.trials, args.seed)
+    plan = trial_plan(objects, args.trials, args.seed if args.seed is not None else 0)
     records = _load_done(episodes_path)
     done = {(r["object"], r["seed"], r["method"]) for r in records}
     todo = [(o, s) for o, s in plan if (o, s, proposer.name) not in done]
@@ -210,6 +215,16 @@ def handle(args) -> int:
     _print_summary(summary)
     print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
     return 0
+
+
+def _scenario_file_choice(args) -> tuple[str | None, int | None]:
+    """The object and seed a ``--scenario`` file names (they count unless --object / --seed)."""
+    if args.scenario is None:
+        return None, None
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario.from_yaml(args.scenario)
+    return scenario.object, scenario.seed
 
 
 def trial_plan(objects: list[str], n: int, first_seed: int = 0) -> list[tuple[str, int]]:
@@ -279,14 +294,15 @@ def _generate(args, objects) -> int:
     return 0
 
 
-def _proposer(args):
-    """The grasp proposer of ``--method``; for hybrid the detector is loaded once (and run
-    once on a blank image, so torch's start-up is not timed in the first episode), before
-    any VTK render in this process."""
+def _proposer(args, method: str | None = None):
+    """The grasp proposer of ``method`` (default ``--method``); for hybrid the detector is
+    loaded once (and run once on a blank image, so torch's start-up is not timed in the
+    first episode), before any VTK render in this process."""
     from fvitgrasp.sim.proposers import GeometricProposer, HybridProposer
 
+    method = method or args.method
     hybrid_only = {"--detector": args.detector is not None, "--region-seeds": args.region_seeds is not None}
-    if args.method != "hybrid":
+    if method != "hybrid":
         given = [k for k, v in hybrid_only.items() if v]
         if given:
             raise ValueError(f"{', '.join(given)} only apply to --method hybrid")

@@ -42,8 +42,13 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
 
 
 
-def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any] | None = None) -> Path:
-    """Write ``model``'s weights and config (+ JSON-serialisable ``metadata``); returns the weights path."""
+def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any] | None = None,
+                    dtype: torch.dtype | None = None) -> Path:
+    """Write ``model``'s weights and config (+ JSON-serialisable ``metadata``); returns the weights path.
+
+    ``dtype`` (e.g. ``torch.float16``) stores the floating-point tensors in that precision
+    (half the size; loading casts them back to the model's float32).
+    """
     from safetensors.torch import save
 
     if not isinstance(getattr(model, "config", None), ModelConfig):
@@ -56,6 +61,8 @@ def save_checkpoint(path: str | Path, model: GraspModel, metadata: dict[str, Any
         raise ValueError(f"checkpoint metadata must be JSON-serialisable; offending keys: {bad} ({exc})") from exc
     weights_path, sidecar_path = checkpoint_paths(path)
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
+    if dtype is not None:
+        tensors = {k: v.to(dtype) if v.is_floating_point() else v for k, v in tensors.items()}
     record = {"format": FORMAT, "version": VERSION, "model_config": model.config.to_dict(), "metadata": metadata}
     blob = save(tensors, metadata={"format": FORMAT, "model": model.config.name,
                                    HEADER_KEY: json.dumps(record, sort_keys=True)})

@@ -85,6 +85,24 @@ class CameraSpec:
     fov_y_deg: float = 45.0
     depth_range: list[float] = field(default_factory=lambda: [0.1, 2.0])
 
+    def __post_init__(self) -> None:
+        where = f"cameras[{self.name!r}]"
+        for key in ("width", "height"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 16:
+                raise ScenarioError(f"{where}.{key} must be an integer >= 16 pixels, found {value!r}")
+        if not (np.isfinite(self.fov_y_deg) and 1.0 <= self.fov_y_deg <= 170.0):
+            raise ScenarioError(f"{where}.fov_y_deg must be in [1, 170] degrees, found {self.fov_y_deg}")
+        rng = list(self.depth_range)
+        if len(rng) != 2 or not all(np.isfinite(rng)) or not (0 < rng[0] < rng[1]):
+            raise ScenarioError(f"{where}.depth_range must be [near, far] with 0 < near < far (m), found {rng}")
+        for key in ("position", "target"):
+            v = getattr(self, key)
+            if len(v) != 3 or not np.all(np.isfinite(v)):
+                raise ScenarioError(f"{where}.{key} must be 3 finite numbers (m), found {v}")
+        if np.allclose(self.position, self.target):
+            raise ScenarioError(f"{where}: position and target coincide, the camera looks nowhere")
+
     def X_WC(self) -> np.ndarray:
         """Camera pose in world, Drake camera frame: z along the view ray, x right, y down."""
         p = np.asarray(self.position, dtype=float)
@@ -106,6 +124,8 @@ class CameraSpec:
 
 
 DROP_DISTRIBUTIONS = ("centre", "whole-bin")
+CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")  # MultibodyPlantConfig's names
+CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
 
 
 @dataclass
@@ -159,6 +179,17 @@ class GripperSettings:
     pregrasp_distance: float = 0.10
     grip_command: float = -0.4
 
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.open_width) and 0 < self.open_width <= 0.11):
+            raise ScenarioError(f"gripper.open_width must be in (0, 0.11] m (the WSG 50's stroke), "
+                                f"found {self.open_width}")
+        if not (np.isfinite(self.force_limit) and self.force_limit > 0):
+            raise ScenarioError(f"gripper.force_limit must be > 0 N, found {self.force_limit}")
+        if not (np.isfinite(self.pregrasp_distance) and self.pregrasp_distance >= 0):
+            raise ScenarioError(f"gripper.pregrasp_distance must be >= 0 m, found {self.pregrasp_distance}")
+        if not np.isfinite(self.grip_command):
+            raise ScenarioError(f"gripper.grip_command must be a finite width (m), found {self.grip_command}")
+
 
 @dataclass
 class Timings:
@@ -172,6 +203,15 @@ class Timings:
     max_joint_speed_fraction: float = 0.5
     min_segment_time: float = 0.6
     final_settle_time: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ScenarioError(f"timings.{f.name} must be a finite number >= 0, found {value}")
+        if not 0 < self.max_joint_speed_fraction <= 1:
+            raise ScenarioError(f"timings.max_joint_speed_fraction must be in (0, 1], "
+                                f"found {self.max_joint_speed_fraction}")
 
 
 @dataclass
@@ -200,8 +240,13 @@ class Scenario:
 
     def __post_init__(self) -> None:
         get_object(self.object)  # unknown names list the known ones
-        if self.time_step <= 0:
-            raise ScenarioError(f"time_step must be > 0, found {self.time_step}")
+        if not (np.isfinite(self.time_step) and 0 < self.time_step <= 0.01):
+            raise ScenarioError(f"time_step must be in (0, 0.01] s, found {self.time_step}")
+        if self.contact_model not in CONTACT_MODELS:
+            raise ScenarioError(f"contact_model must be one of {CONTACT_MODELS}, found {self.contact_model!r}")
+        if self.discrete_contact_approximation not in CONTACT_APPROXIMATIONS:
+            raise ScenarioError(f"discrete_contact_approximation must be one of {CONTACT_APPROXIMATIONS}, "
+                                f"found {self.discrete_contact_approximation!r}")
         if len(self.iiwa_home) != 7:
             raise ScenarioError(f"iiwa_home needs 7 joint angles, found {len(self.iiwa_home)}")
         if len(self.bins) != 2:

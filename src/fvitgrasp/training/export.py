@@ -104,3 +104,36 @@ class ExceptionCheckpoint(Callback):
 
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
         trainer.save_checkpoint(str(self.path), weights_only=False)
+
+
+class TrainingClock(Callback):
+    """Logs ``time/train_s``: wall seconds of training so far (summed over resumed runs), at
+    every logged step and validation, so learning curves can be drawn against time."""
+
+    def __init__(self) -> None:
+        self.elapsed = 0.0
+        self._t0: float | None = None
+
+    def _now(self) -> float:
+        import time
+
+        return self.elapsed + (time.perf_counter() - self._t0 if self._t0 is not None else 0.0)
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        import time
+
+        self._t0 = time.perf_counter()
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if (trainer.global_step % max(1, trainer.log_every_n_steps)) == 0:
+            pl_module.log("time/train_s", self._now(), on_step=True, on_epoch=False)
+
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if not trainer.sanity_checking:
+            pl_module.log("time/train_s_at_val", self._now(), on_epoch=True)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"elapsed": self._now()}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.elapsed = float(state_dict.get("elapsed", 0.0))

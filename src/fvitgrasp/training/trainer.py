@@ -116,7 +116,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         split_indices,
         validation_split,
     )
-    from fvitgrasp.training.export import ExceptionCheckpoint, ExportCheckpoints
+    from fvitgrasp.training.export import ExceptionCheckpoint, ExportCheckpoints, TrainingClock
     from fvitgrasp.training.module import GraspLitModule
 
     out_dir = config.out_dir
@@ -195,6 +195,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
                         every_n_train_steps=config.checkpoint_every, enable_version_counter=False),
         ExceptionCheckpoint(ckpt_dir / "on_exception.ckpt"),
         exporter,
+        TrainingClock(),
         *callbacks,
     ]
     trainer = L.Trainer(

@@ -1,0 +1,237 @@
+"""``fvitgrasp compare``: geometric vs hybrid grasping on the same seeded scenes.
+
+Each of the N scenes (object ``i % n_objects``, drop seed ``--seed + i // n_objects``,
+whole-bin drops by default) is run by both methods, one after the other, the order
+alternating from scene to scene so that machine load affects both alike. Both methods use
+the same stopping rule: the antipodal search draws the same number of seeds (120) on its
+cloud, keeps the best 100 candidates, checks them against the bins, and the planner tries
+the feasible ones best first, stopping at the first that plans. Each episode warms its
+station's renderer before the clock starts (a station that runs many picks has a warm
+renderer); the cold first frame is recorded apart (``t_first_render_s``).
+
+Writes into ``--out``: ``episodes.json`` (every record, both methods), ``compare.json``
+(``{"geometric": S, "hybrid": S, "ratios": ...}``, each S shaped like ``summary.json``), a
+Markdown table ``compare.md`` and a plot ``compare.png``. An interrupted run resumes;
+a rerun with other settings into the same folder is refused, naming them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fvitgrasp.cli.simulate import OBJECTS_HELP
+
+METHODS = ("geometric", "hybrid")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "compare",
+        help="geometric vs hybrid (detector + geometry) grasping on the same seeded scenes",
+        description=__doc__.replace("``", "'"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--trials", type=int, required=True, help="number of scenes; each runs with both methods")
+    p.add_argument("--seed", type=int, default=100,
+                   help="first drop seed (default 100, apart from the synthetic training seeds 1000+)")
+    p.add_argument("--objects", default=None, help=f"comma-separated objects (default all six: {OBJECTS_HELP})")
+    p.add_argument("--drop", default="whole-bin", choices=["whole-bin", "centre"],
+                   help="drop distribution (default whole-bin)")
+    p.add_argument("--detector", default="drake-bin",
+                   help="hybrid: checkpoint path or shipped name (default drake-bin)")
+    p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
+    p.add_argument("--margin-px", type=float, default=12.0,
+                   help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
+    p.add_argument("--min-region-points", type=int, default=15,
+                   help="hybrid: fewer cloud points in the region -> whole bin (default 15)")
+    p.add_argument("--region-seeds", type=int, default=None,
+                   help="hybrid: seeds in the region (default: the same 120 as the geometric search)")
+    p.add_argument("--scenario", type=Path, default=None, help="scenario YAML to start from (default built-in)")
+    p.add_argument("--out", type=Path, default=Path("compare_out"), help="output folder (default compare_out)")
+    p.add_argument("--models", default=None,
+                   help="local drake_models folder (default: $FVITGRASP_DRAKE_MODELS, else Drake downloads it)")
+    p.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    import os
+
+    from tqdm import tqdm
+
+    from fvitgrasp.atomic import write_bytes_atomic
+    from fvitgrasp.cli.simulate import (
+        _layout_key,
+        _load_done,
+        _proposer,
+        _scenario,
+        check_settings,
+        run_settings,
+        trial_plan,
+    )
+    from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object, object_names
+    from fvitgrasp.sim.proposers import GeometricProposer
+
+    if args.trials < 1:
+        raise ValueError(f"--trials must be >= 1, found {args.trials}")
+    if args.models:
+        check_models_folder(args.models)
+        os.environ[DRAKE_MODELS_ENV] = str(Path(args.models).resolve())
+    objects = object_names()
+    if args.objects is not None:
+        objects = [o.strip() for o in args.objects.split(",") if o.strip()]
+        if not objects:
+            raise ValueError(f"--objects {args.objects!r} names no object; known: {OBJECTS_HELP}")
+        for o in objects:
+            get_object(o)
+    args.method = "hybrid"
+    proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
+
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    episodes_path = out / "episodes.json"
+    for proposer in proposers.values():
+        check_settings(out, run_settings(args, proposer), episodes_path)
+    plan = trial_plan(objects, args.trials, args.seed)
+    records = _load_done(episodes_path)
+    done = {(r["object"], r["seed"], r["method"]) for r in records}
+    todo = [(i, m) for i, (o, s) in enumerate(plan) for m in (METHODS if i % 2 == 0 else METHODS[::-1])
+            if (o, s, m) not in done]
+    if len(todo) < 2 * len(plan):
+        print(f"resuming: {2 * len(plan) - len(todo)} of {2 * len(plan)} episodes already in {episodes_path}")
+    tools: dict = {}
+    bar = tqdm(todo, desc="episodes", unit="ep")
+    for i, method in bar:
+        name, seed = plan[i]
+        scenario = _scenario(args, name, seed)
+        layout = _layout_key(scenario)
+        if layout not in tools:
+            tools[layout] = EpisodeTools(scenario)
+        rec = run_episode(scenario, proposers[method], tools=tools[layout], options=EpisodeOptions()).to_dict()
+        records.append(rec)
+        write_json(episodes_path, records)
+        bar.set_postfix_str(f"{name} seed {seed} {method}: {'ok' if rec['success'] else 'fail'}")
+    wanted = set(plan)
+    selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
+    report = compare_report(selected)
+    write_json(out / "compare.json", report)
+    write_bytes_atomic(out / "compare.md", markdown_table(report) + "\n")
+    plot_compare(out / "compare.png", report, selected)
+    print(markdown_table(report))
+    print(f"wrote {out / 'compare.json'}, {out / 'compare.md'}, {out / 'compare.png'}")
+    return 0
+
+
+STOPPING_RULE = ("both methods: 120 antipodal seeds on the searched cloud, the best 100 candidates checked "
+                 "against the bins, the planner tries the feasible ones best first and stops at the first "
+                 "that plans; renderer warmed before the clock starts")
+
+
+def compare_report(selected: dict[str, list[dict]]) -> dict:
+    """``{"geometric": summary, "hybrid": summary, "ratios": ..., "stopping_rule": ...}``.
+
+    Ratios are geometric / hybrid of the mean over the scenes both methods found graspable
+    (paired on identical seeds): > 1 means the hybrid is faster.
+    """
+    import numpy as np
+
+    from fvitgrasp.sim.episode import summarize
+
+    report: dict = {m: summarize(rows) for m, rows in selected.items()}
+    by_key = {m: {(r["object"], r["seed"]): r for r in rows} for m, rows in selected.items()}
+    pairs = [(by_key["geometric"][k], by_key["hybrid"][k]) for k in by_key["geometric"]
+             if k in by_key["hybrid"] and not by_key["geometric"][k].get("ungraspable")
+             and not by_key["hybrid"][k].get("ungraspable")]
+    ratios = {"n_pairs": len(pairs)}
+    for key in ("t_start_to_plan_s", "t_method_s", "t_perception_s", "t_grasp_search_s", "t_planning_s",
+                "n_points_processed", "n_grasp_candidates"):
+        g = np.array([a.get(key) or 0.0 for a, _ in pairs], dtype=float)
+        h = np.array([b.get(key) or 0.0 for _, b in pairs], dtype=float)
+        if len(pairs) and h.mean() > 0:
+            ratios[key] = float(g.mean() / h.mean())
+    report["ratios"] = ratios
+    report["stopping_rule"] = STOPPING_RULE
+    return report
+
+
+def _cell(summary: dict, key: str, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
+    t = summary.get("times", {}).get(key) or summary.get("counts", {}).get(key)
+    return fmt.format(t["mean"] * scale) if t else "-"
+
+
+def markdown_table(report: dict) -> str:
+    """The comparison as a Markdown table (means per episode)."""
+    g, h, r = report["geometric"], report["hybrid"], report["ratios"]
+
+    def rate(s, key, n_key):
+        return f"{s[key]:.3f} ({round(s[key] * s[n_key])}/{s[n_key]})" if s.get(key) is not None else "-"
+
+    def ratio(key):
+        return f"{r[key]:.2f}x" if key in r else "-"
+
+    rows = [
+        ("success, all episodes", rate(g, "success_rate", "n_episodes"), rate(h, "success_rate", "n_episodes"), ""),
+        ("success, graspable episodes", rate(g, "success_rate_graspable", "n_graspable"),
+         rate(h, "success_rate_graspable", "n_graspable"), ""),
+        ("start to plan (s)", _cell(g, "t_start_to_plan_s"), _cell(h, "t_start_to_plan_s"), ratio("t_start_to_plan_s")),
+        ("cloud + detector + search (s)", _cell(g, "t_method_s"), _cell(h, "t_method_s"), ratio("t_method_s")),
+        ("perception: render + cloud (s)", _cell(g, "t_perception_s"), _cell(h, "t_perception_s"),
+         ratio("t_perception_s")),
+        ("detector inference (s)", _cell(g, "t_detector_s"), _cell(h, "t_detector_s"), ""),
+        ("grasp search (s)", _cell(g, "t_grasp_search_s"), _cell(h, "t_grasp_search_s"), ratio("t_grasp_search_s")),
+        ("motion planning (s)", _cell(g, "t_planning_s"), _cell(h, "t_planning_s"), ratio("t_planning_s")),
+        ("cold first render, apart (s)", _cell(g, "t_first_render_s"), _cell(h, "t_first_render_s"), ""),
+        ("depth pixels lifted", _cell(g, "n_points_processed", fmt="{:.0f}"),
+         _cell(h, "n_points_processed", fmt="{:.0f}"), ratio("n_points_processed")),
+        ("grasp candidates evaluated", _cell(g, "n_grasp_candidates", fmt="{:.1f}"),
+         _cell(h, "n_grasp_candidates", fmt="{:.1f}"), ""),
+        ("fallbacks to the whole bin", str(g.get("n_fallbacks", 0)), str(h.get("n_fallbacks", 0)), ""),
+    ]
+    lines = ["| per episode (mean) | geometric | hybrid | geometric / hybrid |", "|---|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    lines.append(f"\n{r['n_pairs']} scenes graspable for both methods (ratios over them). "
+                 f"Stopping rule: {report['stopping_rule']}.")
+    return "\n".join(lines)
+
+
+def plot_compare(path: Path, report: dict, selected: dict[str, list[dict]]) -> None:
+    """Success per method (all / graspable) and the per-episode wall times side by side."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fvitgrasp.atomic import write_bytes_atomic
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1, 2.4]})
+    x = range(len(METHODS))
+    for k, (key, label) in enumerate((("success_rate", "all"), ("success_rate_graspable", "graspable"))):
+        vals = [report[m].get(key) or 0.0 for m in METHODS]
+        a.bar([i + 0.38 * k for i in x], vals, width=0.36, label=label)
+    a.set_xticks([i + 0.19 for i in x], METHODS)
+    a.set_ylim(0, 1.05)
+    a.set_ylabel("success rate")
+    a.legend(loc="lower right")
+    a.set_title("success")
+    keys = ["t_start_to_plan_s", "t_method_s", "t_perception_s", "t_detector_s", "t_grasp_search_s", "t_planning_s"]
+    data, pos, colours = [], [], []
+    for j, key in enumerate(keys):
+        for k, m in enumerate(METHODS):
+            data.append([r.get(key) or 0.0 for r in selected[m] if not r.get("ungraspable")] or [0.0])
+            pos.append(3 * j + k)
+            colours.append("tab:blue" if m == "geometric" else "tab:orange")
+    parts = b.boxplot(data, positions=pos, widths=0.8, patch_artist=True, showfliers=False)
+    for patch, c in zip(parts["boxes"], colours):
+        patch.set_facecolor(c)
+    b.set_xticks([3 * j + 0.5 for j in range(len(keys))], [k[2:-2].replace("_", " ") for k in keys], rotation=15)
+    b.set_ylabel("wall time per episode (s)")
+    b.set_title("blue: geometric, orange: hybrid (graspable episodes)")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())
