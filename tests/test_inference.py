@@ -77,7 +77,8 @@ def test_crop_is_clipped_to_small_images_and_batches_mix_sizes():
         (np.zeros((48, 64, 4), np.uint8), "3 colour channels"),
         (np.zeros((48, 64), np.uint8), "3 dimensions"),
         (np.zeros((2, 48, 64, 3), np.uint8), "3 dimensions"),
-        (np.zeros((0, 64, 3), np.uint8), "empty"),
+        (np.zeros((0, 64, 3), np.uint8), "64x0 pixels; a grasp needs an image of at least 16x16"),
+        (np.zeros((1, 1, 3), np.uint8), "1x1 pixels"),
         ([[0, 0, 0]], "numpy array"),
     ],
 )

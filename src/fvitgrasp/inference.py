@@ -26,6 +26,9 @@ from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.models.encoding import decode_outputs, images_to_tensor, input_affine
 
 
+MIN_IMAGE_SIDE = 16
+
+
 def check_rgb(image: Any, name: str = "image") -> np.ndarray:
     """``image`` as an ``(H, W, 3)`` uint8 array, or a ``ValueError`` saying what is wrong."""
     if not isinstance(image, np.ndarray):
@@ -41,8 +44,9 @@ def check_rgb(image: Any, name: str = "image") -> np.ndarray:
         raise ValueError(
             f"{name} must have 3 colour channels (RGB) in the last axis, found shape {image.shape}"
         )
-    if image.shape[0] < 1 or image.shape[1] < 1:
-        raise ValueError(f"{name} is empty: shape {image.shape}")
+    if image.shape[0] < MIN_IMAGE_SIDE or image.shape[1] < MIN_IMAGE_SIDE:
+        raise ValueError(f"{name} is {image.shape[1]}x{image.shape[0]} pixels; a grasp needs an image "
+                         f"of at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}")
     return image
 
 

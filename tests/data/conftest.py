@@ -23,7 +23,7 @@ def write_scene(
     number: int,
     positives: list[str] | None = None,
     negatives: list[str] | None | bool = None,
-    size: tuple[int, int] = (64, 48),
+    size: tuple[int, int] = (400, 380),  # holds RECT_A and RECT_B
     depth: bool = False,
     newline: str = "\r\n",
 ) -> str:

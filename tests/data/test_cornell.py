@@ -83,10 +83,10 @@ def test_foldered_layout_and_depth(tmp_path, cornell):
     assert ds.scene_ids == ["pcd0100", "pcd0101", "pcd0200"]
     assert ds[0].rgb_path.parent.name == "01" and ds[2].rgb_path.parent.name == "02"
     depth = ds[0].load_depth()
-    assert depth.dtype == np.float32 and depth.shape == (48, 64)
+    assert depth.dtype == np.float32 and depth.shape == (380, 400)
     assert np.allclose(depth, 0.7)
     assert ds.stats()["depth_images"] == 1
-    assert ds[1].load_rgb().shape == (48, 64, 3)
+    assert ds[1].load_rgb().shape == (380, 400, 3)
 
 
 def test_scene_found_twice_is_an_error(tmp_path, cornell):
@@ -233,3 +233,29 @@ def test_object_ids_from_a_mapping_file(tmp_path, cornell):
     mapping.write_text("pcd0100 7\n")
     with pytest.raises(ValueError, match=r"no object id for 2 scene\(s\): pcd0101, pcd0102"):
         CornellDataset(tmp_path / "data", object_ids_path=mapping)
+
+
+def test_scene_without_image_and_rectangles_outside_the_image_are_named(tmp_path, cornell):
+    cornell.write_scene(tmp_path, 100)
+    cornell.write_scene(tmp_path, 101, size=(64, 48))  # RECT_A's centre (280, 335) is outside
+    cornell.write_scene(tmp_path, 102)
+    (tmp_path / "pcd0102r.png").unlink()
+    with pytest.warns(CornellWarning) as caught:
+        ds = CornellDataset(tmp_path)
+    text = " | ".join(str(w.message) for w in caught)
+    assert "1 scene(s) have rectangles but no RGB image (pcdXXXXr.png), not used: pcd0102" in text
+    assert "pcd0101cpos.txt line 1: centre (280, 335) outside the 64x48 image" in text
+    assert ds.scene_ids == ["pcd0100", "pcd0101"]
+
+
+def test_16_bit_grey_png_is_scaled_not_clipped(tmp_path):
+    from PIL import Image
+
+    from fvitgrasp.data.images import read_rgb
+
+    values = (np.arange(32 * 32).reshape(32, 32) * 64).astype(np.uint16)  # 0 .. 65472
+    Image.fromarray(values).save(tmp_path / "g.png")
+    rgb = read_rgb(tmp_path / "g.png")
+    assert rgb.shape == (32, 32, 3) and rgb.dtype == np.uint8
+    np.testing.assert_array_equal(rgb[..., 0], np.round(values / 65535 * 255).astype(np.uint8))
+    assert 100 < rgb.mean() < 155  # not the all-white image Pillow's own conversion gives

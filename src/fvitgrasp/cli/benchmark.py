@@ -70,6 +70,11 @@ def handle(args: argparse.Namespace) -> int:
 
     from fvitgrasp.benchmark.run import BenchmarkSpec, environment, format_table, run_benchmark, write_rows
 
+    from fvitgrasp.devices import check_device
+
+    check_device(args.device)
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, found {args.threads}")
     cuda = args.device.startswith("cuda")
     quick = args.quick
     if args.img_size is None:

@@ -60,7 +60,10 @@ def register(subparsers) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    from fvitgrasp.devices import check_device
     from fvitgrasp.evaluation.evaluate import evaluate, write_report
+
+    check_device(args.device)
 
     checkpoint = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
     report = evaluate(
@@ -86,6 +89,9 @@ def handle(args: argparse.Namespace) -> int:
           f"({report['n_success']}/{report['n_images']} images)")
     if "centre_on_object" in report:
         print(f"centre on the object: {report['centre_on_object']:.4f}")
+    if "accuracy_graspable" in report:
+        print(f"over the {report['n_graspable']} graspable scenes: accuracy {report['accuracy_graspable']:.4f}, "
+              f"centre on the object {report.get('centre_on_object_graspable', float('nan')):.4f}")
     for name, row in report.get("per_object", {}).items():
         on = f", centre on object {row['centre_on_object']:.3f}" if "centre_on_object" in row else ""
         print(f"  {name:<22} accuracy {row['accuracy']:.3f} ({row['n_images']} images){on}")

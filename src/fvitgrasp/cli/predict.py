@@ -37,6 +37,9 @@ def handle(args: argparse.Namespace) -> int:
     from fvitgrasp.data.images import read_rgb
     from fvitgrasp.inference import GraspDetector
 
+    from fvitgrasp.devices import check_device
+
+    check_device(args.device)
     rgb = read_rgb(args.image)
     detector = GraspDetector.from_checkpoint(args.checkpoint, device=args.device)
     rect = detector.predict(rgb)

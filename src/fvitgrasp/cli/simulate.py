@@ -317,6 +317,9 @@ def _proposer(args, method: str | None = None):
 
     if args.region_seeds is not None and args.region_seeds < 1:
         raise ValueError(f"--region-seeds must be >= 1, found {args.region_seeds}")
+    from fvitgrasp.devices import check_device
+
+    check_device(args.detector_device, "--detector-device")
     detector = GraspDetector.from_checkpoint(args.detector, device=args.detector_device)
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)

@@ -184,8 +184,10 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
 def handle(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from fvitgrasp.devices import check_accelerator
     from fvitgrasp.training.trainer import train
 
+    check_accelerator(args.accelerator)
     if args.fold == "all":
         if args.resume not in (None, "auto"):
             raise ValueError("--fold all resumes each fold from its own folder: use --resume without a path")

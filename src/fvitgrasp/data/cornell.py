@@ -66,11 +66,13 @@ class CornellWarning(UserWarning):
 class RectangleFile:
     """The rectangles of one ``cpos`` / ``cneg`` file and the ``NaN`` ones that were dropped.
 
-    ``dropped_lines`` holds the first line number (1-based) of each dropped rectangle.
+    ``dropped_lines`` holds the first line number (1-based) of each dropped rectangle,
+    ``lines`` that of each kept one (same order as ``rects``).
     """
 
     rects: GraspRects
     dropped_lines: tuple[int, ...]
+    lines: tuple[int, ...] = ()
 
 
 def read_rectangle_file(path: str | Path, allow_empty: bool = False) -> RectangleFile:
@@ -123,7 +125,8 @@ def read_rectangle_file(path: str | Path, allow_empty: bool = False) -> Rectangl
     corners = np.asarray(points, dtype=np.float64).reshape(-1, 4, 2)
     has_nan = np.isnan(corners).any(axis=(1, 2))
     dropped = tuple(line_numbers[4 * i] for i in np.flatnonzero(has_nan))
-    return RectangleFile(GraspRects.from_corners(corners[~has_nan]), dropped)
+    kept = tuple(line_numbers[4 * i] for i in np.flatnonzero(~has_nan))
+    return RectangleFile(GraspRects.from_corners(corners[~has_nan]), dropped, kept)
 
 
 @dataclass(frozen=True)
@@ -193,6 +196,7 @@ class CornellDataset:
         dropped_where: list[str] = []
         self._dropped_nan = 0
         self._skipped: list[str] = []
+        self._outside: list[str] = []
         for folder in _scene_folders(self.root):
             for rgb_path in sorted(folder.glob("pcd*r.png")):
                 match = _RGB_RE.match(rgb_path.name)
@@ -209,6 +213,23 @@ class CornellDataset:
                     self._skipped.append(scene_id)
                     continue
                 scenes[scene_id] = scene
+        no_image = sorted({p.name[: -len("cpos.txt")] for folder in _scene_folders(self.root)
+                           for p in folder.glob("pcd*cpos.txt")
+                           if not (folder / p.name.replace("cpos.txt", "r.png")).exists()})
+        if no_image:
+            warnings.warn(
+                f"{self.root}: {len(no_image)} scene(s) have rectangles but no RGB image "
+                f"(pcdXXXXr.png), not used: {', '.join(no_image[:5])}" + (", ..." if len(no_image) > 5 else ""),
+                CornellWarning,
+                stacklevel=2,
+            )
+        if self._outside:
+            warnings.warn(
+                f"{self.root}: {len(self._outside)} positive rectangle(s) have their centre outside "
+                f"the image ({'; '.join(self._outside[:3])}" + ("; ..." if len(self._outside) > 3 else "") + ")",
+                CornellWarning,
+                stacklevel=2,
+            )
         if not scenes and not self._skipped:
             raise CornellFormatError(
                 f"{self.root}: no Cornell scenes found (expected pcdXXXXr.png with "
@@ -259,6 +280,7 @@ class CornellDataset:
         where = [f"{pos_path.name} line {n}" for n in pos.dropped_lines]
         where += [f"{neg_path.name} line {n}" for n in neg.dropped_lines]
         self._dropped_nan += len(where)
+        pos = self._inside_image(pos, pos_path, rgb_path)
         if len(pos.rects) == 0:
             return None, where
         scene = CornellScene(
@@ -270,6 +292,29 @@ class CornellDataset:
             dropped_nan=len(where),
         )
         return scene, where
+
+    def _inside_image(self, rects: RectangleFile, path: Path, rgb_path: Path) -> RectangleFile:
+        """Record (for one warning) positives whose centre lies outside the image: a label
+        there cannot be learned from the image and likely belongs to another file. They are
+        kept, as the file says; the warning names file and line."""
+        if len(rects.rects) == 0:
+            return rects
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(rgb_path) as image:  # reads the header only
+                width, height = image.size
+        except (UnidentifiedImageError, OSError):
+            return rects  # reported when the image is loaded
+        inside = rects.rects.frame_mask((width, height), "center")
+        if inside.all():
+            return rects
+        lines = rects.lines or tuple(range(len(rects.rects)))
+        for k in np.flatnonzero(~inside):
+            cx, cy = rects.rects.centers[k]
+            self._outside.append(f"{path.name} line {lines[k]}: centre ({cx:.0f}, {cy:.0f}) outside the "
+                                 f"{width}x{height} image")
+        return rects
 
     # ----------------------------------------------------------------- access
     def __len__(self) -> int:

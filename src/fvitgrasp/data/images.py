@@ -31,9 +31,27 @@ def read_rgb(path: str | Path) -> np.ndarray:
         raise FileNotFoundError(f"{path}: image file not found")
     try:
         with Image.open(path) as image:
+            if image.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+                return _grey_to_rgb8(np.asarray(image), path)
             return np.asarray(image.convert("RGB"), dtype=np.uint8).copy()
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise ImageReadError(f"{path}: cannot read image (not a readable image file: {exc})") from None
+
+
+def _grey_to_rgb8(values: np.ndarray, path: Path) -> np.ndarray:
+    """A 16-bit / 32-bit / float grey image as uint8 RGB: integers by their bit depth (a
+    16-bit PNG's 0..65535 -> 0..255, which Pillow's own conversion clips to white), floats
+    in [0, 1] scaled by 255."""
+    v = np.asarray(values)
+    if v.dtype.kind == "f":
+        if not np.isfinite(v).all() or v.min() < 0 or v.max() > 1:
+            raise ImageReadError(f"{path}: a float image must hold values in [0, 1] to be read as RGB")
+        grey = np.round(v * 255)
+    else:
+        bits = 16 if v.max(initial=0) < 2**16 else 32
+        grey = v.astype(np.float64) / (2**bits - 1) * 255
+    grey = np.clip(np.round(grey), 0, 255).astype(np.uint8)
+    return np.repeat(grey[:, :, None], 3, axis=2)
 
 
 def read_mask(path: str | Path) -> np.ndarray:

@@ -72,8 +72,8 @@ def centre_on_object(pred, mask: np.ndarray) -> bool:
     return bool(0 <= u < W and 0 <= v < H and mask[v, u])
 
 
-def _scene_objects(dataset_root: Path) -> dict[str, str]:
-    """{scene id: object name} from a synthetic dataset's manifest (empty without one)."""
+def _scene_objects(dataset_root: Path) -> dict[str, dict]:
+    """{scene id: {"object", "graspable"?}} from a synthetic dataset's manifest (empty without one)."""
     import json
 
     path = Path(dataset_root) / "manifest.json"
@@ -83,16 +83,25 @@ def _scene_objects(dataset_root: Path) -> dict[str, str]:
         scenes = json.loads(path.read_text()).get("scenes", {})
     except (json.JSONDecodeError, AttributeError) as exc:
         raise ValueError(f"{path}: not a synthetic dataset manifest ({exc})") from None
-    return {stem: info["object"] for stem, info in scenes.items() if isinstance(info, dict) and "object" in info}
+    return {stem: {k: info[k] for k in ("object", "graspable") if k in info}
+            for stem, info in scenes.items() if isinstance(info, dict) and "object" in info}
 
 
 def domain_summary(images: list[dict[str, Any]]) -> dict[str, Any]:
-    """``centre_on_object`` (fraction of the images that have a mask) and a ``per_object``
-    table {object: n_images, accuracy, centre_on_object} for synthetic (Drake) scenes."""
+    """``centre_on_object`` (fraction of the images that have a mask), the same two metrics
+    over the scenes the manifest calls graspable, and a ``per_object`` table {object:
+    n_images, accuracy, centre_on_object} for synthetic (Drake) scenes."""
     out: dict[str, Any] = {}
     masked = [r for r in images if "centre_on_object" in r]
     if masked:
         out["centre_on_object"] = float(np.mean([r["centre_on_object"] for r in masked]))
+    graspable = [r for r in images if r.get("graspable") is True]
+    if graspable and any(r.get("graspable") is False for r in images):
+        out["n_graspable"] = len(graspable)
+        out["accuracy_graspable"] = float(np.mean([r["success"] for r in graspable]))
+        on = [r["centre_on_object"] for r in graspable if "centre_on_object" in r]
+        if on:
+            out["centre_on_object_graspable"] = float(np.mean(on))
     by_object: dict[str, list[dict[str, Any]]] = {}
     for r in images:
         if "object" in r:
@@ -161,8 +170,7 @@ def _evaluate_one(
             mask_path = object_mask_path(scene)
             if mask_path.is_file():
                 row["centre_on_object"] = centre_on_object(pred, read_mask(mask_path))
-            if scene.scene_id in objects:
-                row["object"] = objects[scene.scene_id]
+            row.update(objects.get(scene.scene_id, {}))
             results.append(row)
         bar.update(len(chunk))
     bar.close()
@@ -239,6 +247,10 @@ def evaluate(
             f"checkpoint, but {what} {len(paths)}; use split='kfold' (--split kfold) for "
             "one checkpoint per fold"
         )
+    if split == "kfold" and len(paths) < 2:
+        raise ValueError(f"split 'kfold' averages one checkpoint per fold, but found {len(paths)} "
+                         f"({', '.join(map(str, paths))}); pass every fold's checkpoint or the folder "
+                         "of fold*/ that `fvitgrasp train --fold all` writes")
     missing_table = None
     if object_ids is None:  # the object table the run was trained with, if it is still there
         from fvitgrasp.models.checkpoint_io import read_sidecar

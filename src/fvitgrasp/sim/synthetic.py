@@ -17,6 +17,12 @@ Files per scene ``pcdXXXX`` (what :class:`fvitgrasp.data.CornellDataset` reads u
 - ``pcdXXXXmask.png``: the object's pixels (255), those whose depth lifts into the bin's
   interior: what ``fvitgrasp evaluate`` uses for "centre on the object".
 
+The manifest also says whether the scene is ``graspable`` at all
+(:func:`fvitgrasp.geometry.graspability.assess_graspability`: a cracker box lying flat is
+wider than the gripper opens, and an episode ends such a scene before any detector runs);
+the search may still label grasps along its edges there, so ``evaluate`` reports its
+metrics over the graspable scenes as well.
+
 A rectangle is the projection of the jaw "footprint" at the grasp: centred between the pads
 (the middle of the contact pads along the approach, centred on the object along the
 closing axis), its first edge (corner 0 -> 1, Cornell order) along the closing axis ``x_G``
@@ -51,6 +57,7 @@ import numpy as np
 
 from fvitgrasp.atomic import atomic_output, write_json_atomic
 from fvitgrasp.geometry.camera import invert_pose, project, transform_points
+from fvitgrasp.geometry.graspability import assess_graspability
 from fvitgrasp.geometry.gripper import WSG_50, GripperSpec
 from fvitgrasp.sim.scenario import Scenario
 
@@ -287,6 +294,10 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
         return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
     found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker)
+    verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(),
+                                  float(scenario.bins[0].X_WB()[2, 3] + scenario.bins[0].floor_height))
+    # an episode ends such a scene as "ungraspable" before any detector looks at it
+    info["graspable"] = bool(verdict.graspable)
     g = found.grasps
     pos_idx = found.order
     neg_idx = np.flatnonzero(~found.feasible)[: config.n_negatives] if len(g) else np.zeros(0, int)
