@@ -87,3 +87,29 @@ def test_pretrained_official_init(litv2_reference_dir):
         torch.testing.assert_close(v, sd[k])
     with pytest.raises(ValueError, match="does not match the model configuration"):
         create_model("fvit_grasp_s", pretrained=litv2_reference_dir / "litv2_tiny_official.pth")
+
+
+def test_spatial_head_sees_the_final_map_and_needs_its_input_size():
+    from fvitgrasp.models.fast import optimize_for_inference
+
+    assert get_config("fvit_grasp_xs").head_pool == "spatial"
+    model = create_model("fvit_grasp_xs", head_type="rect_cossin", img_size=64).eval()
+    assert model.head.in_dim == 2 * 2 * 16  # a 2x2 final map, 16 channels each
+    x = torch.randn(2, 3, 64, 64, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        out = model(x)
+        assert out.shape == (2, 6)
+        # the head's input keeps the map's layout: swapping two map positions changes it
+        m = model.backbone.forward_map(x)
+        swapped = m.clone()
+        swapped[:, 0, 0], swapped[:, 1, 1] = m[:, 1, 1], m[:, 0, 0]
+        a = model.head(model.spatial(m).flatten(1))
+        b = model.head(model.spatial(swapped).flatten(1))
+        assert not torch.allclose(a, b)
+        torch.testing.assert_close(optimize_for_inference(model)(x), out, atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="takes 64x64 inputs only, got 96x64"):
+        model(torch.randn(1, 3, 64, 96))
+    with pytest.raises(ValueError, match="head_pool must be"):
+        get_config("fvit_grasp_xs", head_pool="max")
+    with pytest.raises(ValueError, match="needs the litv2 backbone"):
+        get_config("resnet50", head_pool="spatial")

@@ -130,3 +130,20 @@ def test_grasp_outside_every_jitter_falls_back_to_the_centre_crop(cornell_sample
     image, rect = tset.sample(0, np.random.default_rng(0))
     assert image.shape == (64, 64, 3) and len(rect) == 1
     assert rect.cy[0] > 64  # the target is kept, outside the input
+
+
+def test_output_bias_starts_at_the_mean_training_target(cornell_sample_dir):
+    from fvitgrasp.models.encoding import encode_targets
+    from fvitgrasp.models.registry import create_model
+    from fvitgrasp.training.trainer import init_output_bias
+
+    ds = CornellDataset(cornell_sample_dir)
+    geometry = InputGeometry(64, 360)
+    idx = np.arange(len(ds))
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64).eval()
+    init_output_bias(model, ds, idx, geometry, "rect_cossin")
+    expected = np.concatenate([
+        encode_targets(ds[i].positives.transformed(geometry.affine((640, 480))), "rect_cossin", (64, 64))
+        for i in idx]).mean(axis=0)
+    np.testing.assert_allclose(model.head.mlp[-1].bias.detach().numpy(), expected, rtol=1e-5, atol=1e-6)
+    assert 0.3 < expected[0] < 0.7 and 0.3 < expected[1] < 0.7  # the crop's middle, not its corner

@@ -598,14 +598,18 @@ class LITv2(nn.Module):
                 f"resize or pad the image (e.g. to {max(m, round(H / m) * m)}x{max(m, round(W / m) * m)})"
             )
 
-    def forward_features(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, 3, H, W)`` -> pooled ``(B, num_features)`` (final LayerNorm, then mean)."""
+    def forward_map(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, H, W)`` -> the final feature map ``(B, H/32, W/32, num_features)``
+        (channels last, after the final LayerNorm)."""
         self.check_input(x)
         x = self.patch_embed(x)
         for layer in self.layers:
             x = layer(x)
-        x = self.norm(x)
-        return x.mean(dim=(1, 2))
+        return self.norm(x)
+
+    def forward_features(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, H, W)`` -> pooled ``(B, num_features)`` (final LayerNorm, then mean)."""
+        return self.forward_map(x).mean(dim=(1, 2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.forward_features(x))

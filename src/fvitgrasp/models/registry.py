@@ -59,6 +59,12 @@ class ModelConfig:
     head_hidden: tuple[int, ...] = (2048, 1024)
     head_dropout: float = 0.1
     img_size: tuple[int, int] = (224, 224)
+    # what the head sees: "mean" = the globally pooled feature (the paper's head); "spatial" =
+    # each position of the final (H/32 x W/32) map projected to head_spatial_channels and
+    # flattened, so the head knows *where* features are (LITv2 has no absolute position
+    # embedding; a pooled feature must learn to encode position through padding effects)
+    head_pool: str = "mean"
+    head_spatial_channels: int = 16
 
     def __post_init__(self) -> None:
         # normalise lists (from JSON / YAML) to tuples so configs compare and hash
@@ -71,6 +77,12 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.backbone must be 'litv2' or 'resnet50', got {self.backbone!r}")
         if self.head_type not in HEAD_OUT_DIMS:
             raise ValueError(f"ModelConfig.head_type must be one of {sorted(HEAD_OUT_DIMS)}, got {self.head_type!r}")
+        if self.head_pool not in ("mean", "spatial"):
+            raise ValueError(f"ModelConfig.head_pool must be 'mean' or 'spatial', got {self.head_pool!r}")
+        if self.head_pool == "spatial" and self.backbone != "litv2":
+            raise ValueError("ModelConfig.head_pool 'spatial' needs the litv2 backbone")
+        if self.head_spatial_channels < 1:
+            raise ValueError(f"ModelConfig.head_spatial_channels must be >= 1, got {self.head_spatial_channels}")
         if len(self.img_size) != 2 or any(s <= 0 or s % 32 for s in self.img_size):
             raise ValueError(f"ModelConfig.img_size must be (height, width), positive multiples of 32, got {self.img_size}")
 
@@ -124,6 +136,11 @@ class GraspModel(nn.Module):
             self.backbone = _resnet50_backbone()
             feature_dim = 2048
         self.feature_dim = feature_dim
+        self.spatial = None
+        if config.head_pool == "spatial":
+            h, w = (s // 32 for s in config.img_size)
+            self.spatial = nn.Linear(feature_dim, config.head_spatial_channels)
+            feature_dim = h * w * config.head_spatial_channels
         self.head = GraspHead(feature_dim, config.head_type, config.head_hidden, config.head_dropout)
 
     @property
@@ -143,6 +160,12 @@ class GraspModel(nn.Module):
             raise ValueError(f"{self.config.name} expects 3 input channels, got {x.shape[1]} (shape {tuple(x.shape)})")
 
     def forward_features(self, x: torch.Tensor) -> torch.Tensor:
+        if self.spatial is not None:
+            expected = tuple(self.config.img_size)
+            if tuple(x.shape[-2:]) != expected:
+                raise ValueError(f"{self.config.name} (spatial head) takes {expected[1]}x{expected[0]} inputs "
+                                 f"only, got {x.shape[-1]}x{x.shape[-2]}")
+            return self.spatial(self.backbone.forward_map(x)).flatten(1)
         if isinstance(self.backbone, LITv2):
             return self.backbone.forward_features(x)
         self.check_input(x)
@@ -173,10 +196,11 @@ _CONFIGS: dict[str, ModelConfig] = {
         name="fvit_grasp_tiny", embed_dim=32, depths=(1, 1, 2, 1), num_heads=(1, 2, 4, 8),
         drop_path_rate=0.0, head_hidden=(64, 32), img_size=(64, 64),
     ),
-    # a narrow LITv2 (half of S's width, shallower) for CPU training on the simulated domain
+    # a narrow LITv2 (half of S's width, shallower) for CPU training on the simulated domain,
+    # with the spatial head: objects anywhere in a bin (see head_pool)
     "fvit_grasp_xs": ModelConfig(
         name="fvit_grasp_xs", embed_dim=48, depths=(1, 1, 3, 1), num_heads=(1, 2, 4, 8),
-        drop_path_rate=0.0, head_hidden=(1024, 512),
+        drop_path_rate=0.0, head_hidden=(1024, 512), head_pool="spatial",
     ),
     "resnet50": ModelConfig(name="resnet50", backbone="resnet50", drop_path_rate=0.0),
 }

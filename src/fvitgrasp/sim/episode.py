@@ -317,6 +317,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         perception.look(ep.station, ep.ctx, source)
         rec.t_first_render_s = time.perf_counter() - t0
 
+    ep.picture("before")  # outside the clock: the picture camera is for people, not the method
     t_start = time.perf_counter()  # the station simulation starts: the paper's clock
     ep.sim.AdvanceTo(opts.warmup_time)
     view, points = ep.look(source)
@@ -324,7 +325,6 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         view, points = ep.look(target)
         source, target = target, source
     rec.source_bin, rec.target_bin = source, target
-    ep.picture("before")
     previous_plan = None
     for attempt in range(1, opts.max_pick_attempts + 1):
         rec.n_attempts = attempt

@@ -46,6 +46,37 @@ class TrainResult:
     is_global_zero: bool = True  # False in the other processes of a DDP run
 
 
+def init_output_bias(model, dataset, indices, geometry, head_type: str) -> None:
+    """Start the head's last layer at the mean target of the training positives (under the
+    evaluation-time input map): the network then begins as the best constant predictor
+    instead of at 0 (the top-left corner of the input), which a regression from scratch
+    otherwise spends its first hundreds of steps getting to."""
+    import numpy as np
+    import torch
+
+    from fvitgrasp.models.encoding import encode_targets
+
+    targets = []
+    for i in indices:
+        scene = dataset[int(i)]
+        width, height = _image_size(scene.rgb_path)
+        rects = scene.positives.transformed(geometry.affine((width, height)))
+        targets.append(encode_targets(rects, head_type, geometry.out_size))
+    if not targets:
+        return
+    mean = torch.as_tensor(np.concatenate(targets).mean(axis=0), dtype=torch.float32)
+    last = model.head.mlp[-1]
+    with torch.no_grad():
+        last.bias.copy_(mean.to(last.bias.device))
+
+
+def _image_size(path) -> tuple[int, int]:
+    from PIL import Image
+
+    with Image.open(path) as image:  # the header only
+        return image.size
+
+
 def resolve_precision(precision: str, accelerator: str) -> str:
     """``"mixed"`` -> ``"16-mixed"`` on CUDA, ``"bf16-mixed"`` elsewhere; others pass through."""
     if precision not in PRECISIONS:
@@ -164,6 +195,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         pretrained=None if resume_path else config.pretrained,
         deform_impl=config.deform_impl,
     )
+    if resume_path is None:
+        init_output_bias(module.model, cornell, fit_idx, geometry, config.head)
     metadata = {
         "fvitgrasp_version": __version__,
         "model_name": config.model,
