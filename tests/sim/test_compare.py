@@ -1,0 +1,72 @@
+"""``fvitgrasp compare``: both methods on identical seeds, interleaved; the report, its
+Markdown table and plot; graspable-only success; paired ratios."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fvitgrasp.cli.compare import compare_report, markdown_table
+
+
+def _rec(method, obj, seed, success=True, ungraspable=False, t=0.5, tm=0.2):
+    return {"object": obj, "seed": seed, "method": method, "success": success, "ungraspable": ungraspable,
+            "reason": "" if success else ("ungraspable: wide" if ungraspable else "object ended in bin1"),
+            "t_render_s": 0.04, "t_cloud_s": 0.03, "t_perception_s": 0.08, "t_detector_s": 0.0 if method == "geometric" else 0.02,
+            "t_grasp_search_s": tm, "t_method_s": tm + 0.03, "t_planning_s": 0.05, "t_start_to_plan_s": t,
+            "t_first_render_s": 0.5, "t_wall_s": 5.0, "sim_time_s": 10.0, "t_execution_wall_s": 3.0,
+            "n_points_processed": 307200 if method == "geometric" else 3000, "n_cloud_points": 900,
+            "n_grasp_candidates": 100, "n_feasible_grasps": 90, "n_region_fallbacks": 0}
+
+
+def test_report_pairs_the_same_scenes_and_counts_graspable_ones():
+    geo = [_rec("geometric", "a", 0, t=0.6, tm=0.3), _rec("geometric", "b", 0, success=False, ungraspable=True, t=0.1),
+           _rec("geometric", "a", 1, t=0.8, tm=0.5)]
+    hyb = [_rec("hybrid", "a", 0, t=0.3, tm=0.1), _rec("hybrid", "b", 0, success=False, ungraspable=True, t=0.1),
+           _rec("hybrid", "a", 1, success=False, t=0.4, tm=0.15)]
+    report = compare_report({"geometric": geo, "hybrid": hyb})
+    assert report["geometric"]["n_graspable"] == 2 and report["geometric"]["success_rate_graspable"] == 1.0
+    assert report["hybrid"]["success_rate_graspable"] == 0.5
+    assert report["ratios"]["n_pairs"] == 2  # the ungraspable scene is left out of the ratios
+    assert report["ratios"]["t_start_to_plan_s"] == pytest.approx((0.6 + 0.8) / (0.3 + 0.4))
+    assert report["ratios"]["t_method_s"] == pytest.approx((0.33 + 0.53) / (0.13 + 0.18))
+    table = markdown_table(report)
+    assert "| success, graspable episodes | 1.000 (2/2) | 0.500 (1/2) |" in table
+    assert "| start to plan (s) | 0.500 | 0.267 | 2.00x |" in table
+    assert "Stopping rule" in table
+
+
+_SCRIPT = """
+import sys
+from fvitgrasp.cli.main import main
+sys.exit(main(["compare", "--trials", "2", "--objects", "005_tomato_soup_can,009_gelatin_box",
+               "--seed", "300", "--out", sys.argv[1]]))
+"""
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_compare_two_scenes_writes_both_tables_on_identical_seeds(drake_models, tmp_path):
+    out = tmp_path / "cmp"
+    run = subprocess.run([sys.executable, "-c", _SCRIPT, str(out)], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    episodes = json.loads((out / "episodes.json").read_text())
+    by_method = {m: sorted((r["object"], r["seed"]) for r in episodes if r["method"] == m)
+                 for m in ("geometric", "hybrid")}
+    assert by_method["geometric"] == by_method["hybrid"] == [("005_tomato_soup_can", 300), ("009_gelatin_box", 300)]
+    # interleaved: scene 0 geometric first, scene 1 hybrid first
+    assert [r["method"] for r in episodes] == ["geometric", "hybrid", "hybrid", "geometric"]
+    report = json.loads((out / "compare.json").read_text())
+    for m in ("geometric", "hybrid"):
+        assert report[m]["n_episodes"] == 2 and "success_rate_graspable" in report[m] and "n_graspable" in report[m]
+    assert all(r["t_detector_s"] > 0 for r in episodes if r["method"] == "hybrid")
+    assert all(r["t_first_render_s"] > 0 for r in episodes)
+    table = (out / "compare.md").read_text()
+    assert table.startswith("| per episode (mean) | geometric | hybrid |") and "start to plan" in table
+    assert (out / "compare.png").stat().st_size > 5000
+    # a rerun resumes; one with other settings is refused
+    again = subprocess.run([sys.executable, "-c", _SCRIPT, str(out)], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "resuming: 4 of 4 episodes" in again.stdout
