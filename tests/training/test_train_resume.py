@@ -77,3 +77,32 @@ def test_resume_path_must_exist(cornell_sample_dir, tmp_path):
 def test_resume_auto_without_state_starts_fresh(tmp_path):
     assert find_resume_checkpoint(tmp_path, "auto") is None
     assert find_resume_checkpoint(tmp_path, None) is None
+
+
+def test_lightning_checkpoint_writes_are_atomic_beside_the_target(tmp_path, monkeypatch):
+    """A kill while writing last.ckpt (simulated by raising inside the write) keeps the old
+    file whole and leaves no temporary file behind, here or in TMPDIR."""
+    import os
+
+    import torch
+
+    from fvitgrasp.training.export import atomic_checkpoint_io
+
+    elsewhere = tmp_path / "tmpdir"
+    elsewhere.mkdir()
+    monkeypatch.setenv("TMPDIR", str(elsewhere))
+    io = atomic_checkpoint_io()
+    path = tmp_path / "lightning" / "last.ckpt"
+    io.save_checkpoint({"global_step": 1, "w": torch.ones(3)}, path)
+    assert io.load_checkpoint(path)["global_step"] == 1
+
+    def killed(src, dst):
+        raise KeyboardInterrupt("killed while renaming")
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        io.save_checkpoint({"global_step": 2, "w": torch.zeros(3)}, path)
+    monkeypatch.undo()
+    assert io.load_checkpoint(path)["global_step"] == 1
+    assert sorted(p.name for p in path.parent.iterdir()) == ["last.ckpt"]
+    assert list(elsewhere.iterdir()) == []

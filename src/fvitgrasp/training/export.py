@@ -137,3 +137,25 @@ class TrainingClock(Callback):
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.elapsed = float(state_dict.get("elapsed", 0.0))
+
+
+def atomic_checkpoint_io():
+    """A Lightning ``CheckpointIO`` whose ``.ckpt`` files are written like every other file
+    of the project: to a temporary file *beside* the target, fsync'd, then renamed. (Lightning's
+    own writer stages the file elsewhere, and a kill during the move across file systems left
+    a truncated ``last.ckpt``.)"""
+    import io
+
+    import torch
+    from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+    from fvitgrasp.atomic import write_bytes_atomic
+
+    class AtomicCheckpointIO(TorchCheckpointIO):
+        def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
+            buf = io.BytesIO()
+            torch.save(checkpoint, buf)
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            write_bytes_atomic(path, buf.getvalue())
+
+    return AtomicCheckpointIO()

@@ -147,7 +147,12 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         split_indices,
         validation_split,
     )
-    from fvitgrasp.training.export import ExceptionCheckpoint, ExportCheckpoints, TrainingClock
+    from fvitgrasp.training.export import (
+        ExceptionCheckpoint,
+        ExportCheckpoints,
+        TrainingClock,
+        atomic_checkpoint_io,
+    )
     from fvitgrasp.training.module import GraspLitModule
 
     out_dir = config.out_dir
@@ -232,6 +237,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         *callbacks,
     ]
     trainer = L.Trainer(
+        plugins=[atomic_checkpoint_io()],
         max_epochs=config.epochs if config.epochs > 0 else -1,
         max_steps=config.max_steps,
         accelerator=config.accelerator,
