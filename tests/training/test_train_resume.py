@@ -106,3 +106,44 @@ def test_lightning_checkpoint_writes_are_atomic_beside_the_target(tmp_path, monk
     assert io.load_checkpoint(path)["global_step"] == 1
     assert sorted(p.name for p in path.parent.iterdir()) == ["last.ckpt"]
     assert list(elsewhere.iterdir()) == []
+
+
+def test_resume_refuses_other_data_or_model_settings(cornell_sample_dir, tmp_path):
+    out = tmp_path / "run"
+    train(_config(cornell_sample_dir, out, max_steps=2))
+    for kw, word in ((dict(fold=1), "--fold 0 there, 1 now"), (dict(split_seed=3), "--split-seed 0 there, 3 now"),
+                     (dict(head="polygon"), "--head 'rect' there, 'polygon' now"),
+                     (dict(val_fraction=0.3), "--val-fraction")):
+        with pytest.raises(ValueError, match=word):
+            train(_config(cornell_sample_dir, out, max_steps=4, resume="auto", **kw))
+    other = tmp_path / "copy"
+    other.symlink_to(cornell_sample_dir, target_is_directory=True)
+    with pytest.raises(ValueError, match="--dataset"):
+        train(_config(other, out, max_steps=4, resume="auto"))
+
+
+def test_fresh_run_over_a_finished_one_needs_overwrite(cornell_sample_dir, tmp_path):
+    out = tmp_path / "run"
+    train(_config(cornell_sample_dir, out, max_steps=2))
+    with pytest.raises(ValueError, match="already holds a run; pass --resume to continue it or --overwrite"):
+        train(_config(cornell_sample_dir, out, max_steps=2))
+    with pytest.warns(UserWarning, match="--overwrite"):
+        train(_config(cornell_sample_dir, out, max_steps=2), overwrite=True)
+
+
+def test_resume_takes_the_furthest_valid_state_not_the_newest(tmp_path):
+    import time
+
+    import torch
+
+    lightning_dir = tmp_path / "lightning"
+    lightning_dir.mkdir()
+    torch.save({"global_step": 40}, lightning_dir / "last.ckpt")
+    time.sleep(0.01)
+    torch.save({"global_step": 0}, lightning_dir / "on_exception.ckpt")  # newer, but step 0
+    assert find_resume_checkpoint(tmp_path, "auto").name == "last.ckpt"
+    (lightning_dir / "last.ckpt").write_bytes(b"truncated")
+    assert find_resume_checkpoint(tmp_path, "auto").name == "on_exception.ckpt"
+    (lightning_dir / "on_exception.ckpt").write_bytes(b"")
+    with pytest.raises(ValueError, match="no resumable checkpoint loads"):
+        find_resume_checkpoint(tmp_path, "auto")

@@ -134,6 +134,8 @@ def register(subparsers) -> None:
     g.add_argument("--resume", nargs="?", const="auto", default=None, metavar="CKPT",
                    help="resume: without a value, from OUT/lightning (the newest of last.ckpt / "
                    "on_exception.ckpt; fresh start if none); or from the given .ckpt file")
+    g.add_argument("--overwrite", action="store_true",
+                   help="start a fresh run in an --out that holds one (default: refuse; --resume continues it)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=handle)
 
@@ -195,7 +197,7 @@ def handle(args: argparse.Namespace) -> int:
     else:
         runs = [(args.fold, args.out)]
     for fold, out in runs:
-        result = train(config_from_args(args, fold, out))
+        result = train(config_from_args(args, fold, out), overwrite=args.overwrite)
         if not result.is_global_zero:
             continue
         acc = result.best_val_accuracy

@@ -99,9 +99,10 @@ def _parse_devices(devices: str | int) -> str | int:
 def find_resume_checkpoint(out_dir: Path, resume: str | None) -> Path | None:
     """The Lightning checkpoint to resume from.
 
-    ``resume="auto"``: the newer of ``OUT/lightning/last.ckpt`` and
-    ``OUT/lightning/on_exception.ckpt``, or ``None`` (fresh start) when neither exists.
-    Any other value is a path that must exist.
+    ``resume="auto"``: of ``OUT/lightning/last.ckpt`` and ``OUT/lightning/on_exception.ckpt``
+    the one that got furthest (highest ``global_step``; the newer on a tie), skipping one
+    that does not load (truncated), or ``None`` (fresh start) when neither exists. Any other
+    value is a path that must exist.
     """
     if not resume:
         return None
@@ -114,7 +115,46 @@ def find_resume_checkpoint(out_dir: Path, resume: str | None) -> Path | None:
                               out_dir / "lightning" / "on_exception.ckpt") if p.is_file()]
     if not candidates:
         return None
-    return max(candidates, key=lambda p: p.stat().st_mtime)
+    steps = {p: _checkpoint_step(p) for p in candidates}
+    valid = [p for p in candidates if steps[p] is not None]
+    if not valid:
+        raise ValueError(f"{out_dir / 'lightning'}: no resumable checkpoint loads "
+                         f"({', '.join(p.name for p in candidates)} unreadable); move the folder away to start afresh")
+    return max(valid, key=lambda p: (steps[p], p.stat().st_mtime))
+
+
+def _checkpoint_step(path: Path) -> int | None:
+    """A Lightning checkpoint's ``global_step``, or None when it does not load."""
+    import torch
+
+    try:
+        return int(torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("global_step", 0))
+    except Exception:  # truncated or foreign files: torch raises several types
+        return None
+
+
+# settings a resumed run must share with the run it continues (they decide its data and model)
+RESUME_FIXED = ("dataset", "split", "fold", "folds", "split_seed", "val_fraction", "object_ids",
+                "model", "head", "img_size", "crop_size", "positive")
+
+
+def check_resume_settings(out_dir: Path, config: TrainConfig) -> None:
+    """Refuse to resume a run with settings that change its data or model, naming them."""
+    import json
+
+    path = out_dir / "train_config.json"
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    new = config.to_dict()
+    changed = [k for k in RESUME_FIXED if k in old and old[k] != new[k]]
+    if changed:
+        raise ValueError(f"--resume: {out_dir} was trained with other settings "
+                         f"({', '.join(f'--{k.replace(chr(95), chr(45))} {old[k]!r} there, {new[k]!r} now' for k in changed)}); "
+                         "resume with the same ones or use another --out")
 
 
 def _loggers(out_dir: Path) -> list:
@@ -126,7 +166,8 @@ def _loggers(out_dir: Path) -> list:
     return loggers
 
 
-def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool = False) -> TrainResult:
+def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool = False,
+          overwrite: bool = False) -> TrainResult:
     """Fit a grasp model as ``config`` says; returns where the checkpoints went.
 
     ``callbacks`` are extra Lightning callbacks (tests use them to interrupt a run);
@@ -159,12 +200,13 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     resume_path = find_resume_checkpoint(out_dir, config.resume)
     if config.resume == "auto" and resume_path is None:
         print(f"fvitgrasp train: nothing to resume in {out_dir / 'lightning'}; starting fresh")
-    elif config.resume is None and find_resume_checkpoint(out_dir, "auto") is not None:
-        warnings.warn(
-            f"{out_dir} already holds a resumable run; starting a fresh one over it "
-            "(pass --resume to continue the old one instead)",
-            stacklevel=2,
-        )
+    elif config.resume is None and any((out_dir / "lightning" / n).is_file() for n in ("last.ckpt", "on_exception.ckpt")):
+        if not overwrite:
+            raise ValueError(f"{out_dir} already holds a run; pass --resume to continue it or --overwrite "
+                             "to start a fresh one over it")
+        warnings.warn(f"{out_dir}: --overwrite: starting a fresh run over the one there", stacklevel=2)
+    if resume_path is not None:
+        check_resume_settings(out_dir, config)
     out_dir.mkdir(parents=True, exist_ok=True)
     L.seed_everything(config.seed, workers=True, verbose=False)
 
