@@ -133,7 +133,7 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
     proposal = HybridProposer(predictor, settings).propose(view, scenario, np.random.default_rng(0), checker)
     assert predictor.calls == 1 and proposal.fallback == ""
     assert 5 <= len(proposal.p_W) < 0.8 * len(whole_cloud)  # a part of the object, not all of it
-    assert proposal.n_points_processed == 41 * 41
+    assert 40 * 40 <= proposal.n_points_processed <= 41 * 41  # pixel centres inside the 40 px square
     uv = project(transform_points(invert_pose(view.X_WC), proposal.p_W), view.intrinsics)
     assert np.all(np.abs(uv - [u, v]) <= 21.5)  # every searched point images inside the square
     assert proposal.t_detector_s >= 0 and proposal.t_method_s >= proposal.t_search_s

@@ -309,6 +309,9 @@ def _proposer(args, method: str | None = None):
         return GeometricProposer()
     if args.detector is None:
         args.detector = "drake-bin"
+    from fvitgrasp.pretrained import resolve_checkpoint
+
+    checkpoint = resolve_checkpoint(args.detector)  # a wrong name fails before torch loads
     import numpy as np
 
     from fvitgrasp.inference import GraspDetector
@@ -320,7 +323,7 @@ def _proposer(args, method: str | None = None):
     from fvitgrasp.devices import check_device
 
     check_device(args.detector_device, "--detector-device")
-    detector = GraspDetector.from_checkpoint(args.detector, device=args.detector_device)
+    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device)
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
@@ -374,7 +377,7 @@ def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
     a.set_ylabel("success rate")
     a.set_title(f"success {summary['success_rate']:.2f} over {summary['n_episodes']} episodes")
     keys = ["t_perception_s", "t_detector_s", "t_grasp_search_s", "t_planning_s", "t_start_to_plan_s"]
-    b.boxplot([[r[k] for r in records] for k in keys], tick_labels=[k[2:-2] for k in keys])
+    b.boxplot([[r.get(k) or 0.0 for r in records] for k in keys], tick_labels=[k[2:-2] for k in keys])
     b.set_ylabel("wall time (s)")
     b.set_title("wall times per episode")
     fig.tight_layout()
