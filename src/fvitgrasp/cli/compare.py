@@ -209,9 +209,9 @@ def plot_compare(path: Path, report: dict, selected: dict[str, list[dict]]) -> N
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1, 2.4]})
     x = range(len(METHODS))
-    for k, (key, label) in enumerate((("success_rate", "all"), ("success_rate_graspable", "graspable"))):
+    for k, (key, label) in enumerate((("success_rate", "all episodes"), ("success_rate_graspable", "graspable"))):
         vals = [report[m].get(key) or 0.0 for m in METHODS]
-        a.bar([i + 0.38 * k for i in x], vals, width=0.36, label=label)
+        a.bar([i + 0.38 * k for i in x], vals, width=0.36, label=label, color=("0.65", "0.3")[k])
     a.set_xticks([i + 0.19 for i in x], METHODS)
     a.set_ylim(0, 1.05)
     a.set_ylabel("success rate")
