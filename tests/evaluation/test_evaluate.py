@@ -153,3 +153,10 @@ def test_a_held_out_fold_that_differs_from_the_recorded_one_is_flagged(sample, c
     recorded = {**split, "object_ids": None, "test_scene_ids": [sample[0].scene_id, sample[1].scene_id]}
     ok = oracle_checkpoint(tmp_path / "ok.safetensors", sample[0].positives[[0]], recorded)
     assert not evaluate(ok, cornell_sample_dir, progress=False)["warnings"]
+
+
+def test_kfold_with_one_checkpoint_is_refused(sample, cornell_sample_dir, tmp_path):
+    a = oracle_checkpoint(tmp_path / "a.safetensors", sample[0].positives[[0]],
+                          {"mode": "image", "fold": 0, "folds": 5, "seed": 0})
+    with pytest.raises(ValueError, match="averages one checkpoint per fold, but found 1"):
+        evaluate(a, cornell_sample_dir, split="kfold", progress=False)

@@ -247,6 +247,9 @@ def evaluate(
             f"checkpoint, but {what} {len(paths)}; use split='kfold' (--split kfold) for "
             "one checkpoint per fold"
         )
+    for path in paths:
+        if not Path(path).exists():
+            raise FileNotFoundError(f"checkpoint {path} does not exist")
     if split == "kfold" and len(paths) < 2:
         raise ValueError(f"split 'kfold' averages one checkpoint per fold, but found {len(paths)} "
                          f"({', '.join(map(str, paths))}); pass every fold's checkpoint or the folder "
