@@ -2,22 +2,25 @@
 
 One episode (``--object NAME --seed S``) prints the outcome and the times and writes its
 pictures and Meshcat replay; ``--trials N`` runs N seeded episodes over the objects (object
-``i % 6``, seed ``i // 6``, so 60 trials are 6 objects x 10 seeds). Both write
+``i % 6``, seed ``--seed + i // 6``, so 60 trials are 6 objects x 10 seeds). Both write
 ``episodes.json`` (a list of records) and ``summary.json`` (success rate, per object, time
 statistics) into ``--out``; trials also write ``summary.png``. ``episodes.json`` is rewritten
 after every episode, and a rerun with the same ``--out`` skips the episodes already there, so
 an interrupted run resumes.
 
-``--method hybrid --detector CKPT`` narrows the antipodal search's seeds to the region a
-trained grasp detector predicts on the source camera's image (``fvitgrasp.sim.hybrid``);
-each record then carries a ``hybrid`` entry (predictions, regions too small -> whole cloud,
-inference time) and ``n_region_fallbacks`` (region searches without a feasible grasp, redone
-on the whole cloud). ``summary_<method>.json`` is written next to ``summary.json``, so runs of
-both methods into one folder keep one summary each.
+``--method hybrid`` runs the detector (``--detector``, default the shipped ``drake-bin``) on the
+source camera's RGB image first and builds the point cloud only from the depth pixels of its
+predicted region (grown by ``--margin-px``, between the bin's floor and rim); the antipodal
+search runs there, with the whole bin as recorded fallback (``n_region_fallbacks``). An
+object no two-finger grasp can hold in its resting pose ends the episode as ``ungraspable``.
+``summary_<method>.json`` is written next to ``summary.json``, so both methods can share
+``--out``; a rerun with other settings into an ``--out`` is refused, naming them.
+``fvitgrasp compare`` runs both methods on the same scenes.
 
 ``--generate-dataset DIR --n-scenes N`` renders a synthetic grasp dataset in the Cornell
-layout instead of running episodes (``fvitgrasp.sim.synthetic``; labels from the antipodal
-search, resumable), which ``fvitgrasp train --dataset DIR`` reads.
+layout instead of running episodes (``fvitgrasp.sim.synthetic``: whole-bin drops, every
+distinct feasible grasp as a positive, lights / floor colours / camera jitter, object masks;
+``--workers N``, ``--shard i/K``; resumable), which ``fvitgrasp train --dataset DIR`` reads.
 """
 
 from __future__ import annotations
