@@ -66,10 +66,11 @@ def handle(args: argparse.Namespace) -> int:
         _proposer,
         _scenario,
         check_settings,
+        parse_objects,
         run_settings,
         trial_plan,
     )
-    from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object, object_names
+    from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder
     from fvitgrasp.sim.proposers import GeometricProposer
 
     if args.trials < 1:
@@ -77,13 +78,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.models:
         check_models_folder(args.models)
         os.environ[DRAKE_MODELS_ENV] = str(Path(args.models).resolve())
-    objects = object_names()
-    if args.objects is not None:
-        objects = [o.strip() for o in args.objects.split(",") if o.strip()]
-        if not objects:
-            raise ValueError(f"--objects {args.objects!r} names no object; known: {OBJECTS_HELP}")
-        for o in objects:
-            get_object(o)
+    objects = parse_objects(args.objects)
     args.method = "hybrid"
     proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
 

@@ -138,7 +138,7 @@ def _load_done(path: Path) -> list[dict]:
 def handle(args) -> int:
     import os
 
-    from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object, object_names
+    from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object
 
     if args.models:
         check_models_folder(args.models)
@@ -149,13 +149,7 @@ def handle(args) -> int:
         get_object(args.object)  # unknown names list the known ones
     if args.trials and args.object is not None:
         raise ValueError("give either --object (one episode) or --trials N, not both")
-    objects = object_names()
-    if args.objects is not None:
-        objects = [o.strip() for o in args.objects.split(",") if o.strip()]
-        if not objects:
-            raise ValueError(f"--objects {args.objects!r} names no object; one or more of {OBJECTS_HELP}")
-        for o in objects:
-            get_object(o)
+    objects = parse_objects(args.objects)
 
     if args.generate_dataset is not None:
         return _generate(args, objects)
@@ -218,6 +212,20 @@ def handle(args) -> int:
     _print_summary(summary)
     print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
     return 0
+
+
+def parse_objects(text: str | None) -> list[str]:
+    """``--objects a,b``: the named objects (checked against the catalogue); None: all six."""
+    from fvitgrasp.sim.models import get_object, object_names
+
+    if text is None:
+        return object_names()
+    objects = [o.strip() for o in text.split(",") if o.strip()]
+    if not objects:
+        raise ValueError(f"--objects {text!r} names no object; one or more of {OBJECTS_HELP}")
+    for o in objects:
+        get_object(o)  # unknown names list the known ones
+    return objects
 
 
 def _scenario_file_choice(args) -> tuple[str | None, int | None]:
