@@ -59,3 +59,13 @@ def write_bytes_atomic(path: str | Path, data: bytes | str) -> Path:
 def write_json_atomic(path: str | Path, data: Any, indent: int = 2) -> Path:
     """Write ``data`` as JSON to ``path`` atomically; returns ``path``."""
     return write_bytes_atomic(path, json.dumps(data, indent=indent) + "\n")
+
+
+def write_figure_atomic(path: str | Path, fig: Any, **savefig_kwargs: Any) -> Path:
+    """Render a matplotlib figure as PNG (``dpi=110`` unless given) and write it to ``path``
+    atomically; returns ``path``. The figure stays open (the caller closes it)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **{"dpi": 110, **savefig_kwargs})
+    return write_bytes_atomic(path, buf.getvalue())

@@ -193,14 +193,12 @@ def markdown_table(report: dict) -> str:
 
 def plot_compare(path: Path, report: dict, selected: dict[str, list[dict]]) -> None:
     """Success per method (all / graspable) and the per-episode wall times side by side."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from fvitgrasp.atomic import write_bytes_atomic
+    from fvitgrasp.atomic import write_figure_atomic
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1, 2.4]})
     x = range(len(METHODS))
@@ -226,7 +224,5 @@ def plot_compare(path: Path, report: dict, selected: dict[str, list[dict]]) -> N
     b.set_ylabel("wall time per episode (s)")
     b.set_title("blue: geometric, orange: hybrid (graspable episodes)")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    write_figure_atomic(path, fig)
     plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())

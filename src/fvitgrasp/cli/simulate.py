@@ -371,14 +371,12 @@ def _print_summary(summary: dict) -> None:
 
 
 def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from fvitgrasp.atomic import write_bytes_atomic
+    from fvitgrasp.atomic import write_figure_atomic
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
     names = list(summary["per_object"])
@@ -392,7 +390,5 @@ def _plot_summary(path: Path, summary: dict, records: list[dict]) -> None:
     b.set_ylabel("wall time (s)")
     b.set_title("wall times per episode")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    write_figure_atomic(path, fig)
     plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())

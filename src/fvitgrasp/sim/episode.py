@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fvitgrasp.atomic import write_bytes_atomic
+from fvitgrasp.atomic import write_bytes_atomic, write_figure_atomic
 from fvitgrasp.sim.scenario import Scenario
 
 METHODS = ("geometric", "hybrid")
@@ -397,11 +397,7 @@ def _save_png(path: Path, image: np.ndarray) -> None:
 
 
 def _save_fig(path: Path, fig) -> None:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    write_bytes_atomic(path, buf.getvalue())
+    write_figure_atomic(path, fig, bbox_inches="tight")
 
 
 def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
