@@ -110,15 +110,16 @@ class HybridProposer:
         if not callable(getattr(self.predictor, "predict", None)):
             raise TypeError(f"predictor {type(self.predictor).__name__} has no predict(rgb) method")
 
-    def region(self, view: BinView) -> tuple[np.ndarray, np.ndarray, dict]:
-        """The predicted rectangles grown to the region: corners (N, 4, 2), and the time."""
+    def region(self, view: BinView) -> tuple[np.ndarray, float, dict]:
+        """The predicted rectangles grown to the region: corners (N, 4, 2), the detector's
+        time (s) and what to record."""
         t0 = time.perf_counter()
         rects = as_rects(self.predictor.predict(view.rgb))[: self.settings.n_rects]
         t_detector = time.perf_counter() - t0
         corners = region_corners(rects, self.settings) if len(rects) else np.zeros((0, 4, 2))
         info = {"rect": [round(float(x), 2) for x in rects.array[0]] if len(rects) else None,
                 "region_corners": np.round(corners, 1).tolist()}
-        return corners, np.asarray(t_detector), info
+        return corners, t_detector, info
 
     def propose(self, view: BinView, scenario, rng: np.random.Generator, checker) -> Proposal:
         from fvitgrasp.sim.grasping import search_grasps
@@ -139,13 +140,13 @@ class HybridProposer:
         else:
             found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search)
             t2 = time.perf_counter()
-            proposal = Proposal(found, p_W, n_W, t1 - t0, float(t_detector), t2 - t1, int(len(u)), info=info)
+            proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info)
             if not found.feasible.any():
                 reason = "no feasible grasp in the detected region"
         if not reason:
             return proposal
         whole = _whole_bin(view, scenario, rng, checker, self.cloud, None)
-        spent = proposal if proposal is not None else Proposal(None, p_W, n_W, t1 - t0, float(t_detector))
+        spent = proposal if proposal is not None else Proposal(None, p_W, n_W, t1 - t0, t_detector)
         whole.t_cloud_s += spent.t_cloud_s
         whole.t_search_s += spent.t_search_s
         whole.t_detector_s = spent.t_detector_s
