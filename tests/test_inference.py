@@ -111,6 +111,22 @@ def test_from_checkpoint_round_trip(tmp_path):
     assert -math.pi / 2 <= p1.theta[0] < math.pi / 2
 
 
+def test_fast_inference_copy_predicts_what_the_trained_model_does():
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    for m in model.modules():  # non-trivial BatchNorm statistics, so folding has work to do
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    exact = GraspDetector(model, "rect_cossin", 64, 200, fast=False)
+    fast = GraspDetector(model, "rect_cossin", 64, 200)
+    assert fast.fast and fast._forward is not fast.model  # a folded copy, the original untouched
+    rgb = np.random.default_rng(1).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    a, b = exact.predict(rgb), fast.predict(rgb)
+    assert np.abs(a.array - b.array).max() < 1e-3, (a, b)
+    assert any(isinstance(m, nn.BatchNorm2d) for m in model.modules())
+
+
 def test_checkpoint_without_crop_uses_the_short_side(tmp_path):
     model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
     path = save_checkpoint(tmp_path / "m.safetensors", model, {})

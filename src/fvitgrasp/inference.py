@@ -55,6 +55,12 @@ class GraspDetector:
 
     ``head_type``, ``img_size`` (model input side, pixels) and ``crop_size`` (scene crop
     side, pixels) come from the checkpoint; ``device`` is any torch device string.
+
+    With ``fast`` (the default) inference runs on an eval-only copy from
+    :func:`fvitgrasp.models.fast.optimize_for_inference` (BatchNorm folded into the
+    convolutions, the deformable convolution as an exact gather, channels-last), float32:
+    the same outputs to about 1e-7, about a quarter less time per image on this project's
+    CPU. ``model`` stays the trainable original.
     """
 
     def __init__(
@@ -65,24 +71,30 @@ class GraspDetector:
         crop_size: int | None = None,
         device: str | torch.device = "cpu",
         metadata: dict[str, Any] | None = None,
+        fast: bool = True,
     ) -> None:
+        from fvitgrasp.models.fast import optimize_for_inference
+
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
+        self.fast = bool(fast)
+        self._forward = optimize_for_inference(self.model) if self.fast else self.model
         self.head_type = head_type
         self.img_size = int(img_size)
         self.crop_size = None if crop_size is None else int(crop_size)
         self.metadata = dict(metadata or {})
 
     @classmethod
-    def from_pretrained(cls, name: str, device: str | torch.device = "cpu") -> "GraspDetector":
+    def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True) -> "GraspDetector":
         """A checkpoint shipped in the package, by name (``"drake-bin"``; see
         :mod:`fvitgrasp.pretrained`). An unknown name lists the known ones."""
         from fvitgrasp.pretrained import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), device)
+        return cls.from_checkpoint(pretrained_path(name), device, fast)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> "GraspDetector":
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
+                        fast: bool = True) -> "GraspDetector":
         """Load a checkpoint written by training (or by
         :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
 
@@ -104,7 +116,7 @@ class GraspDetector:
             if len(set(img_size)) != 1:
                 raise ValueError(f"checkpoint {path}: non-square img_size {img_size} not supported")
             img_size = img_size[0]
-        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata)
+        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata, fast)
 
     def input_map(self, image_size: tuple[int, int]) -> np.ndarray:
         """(3, 3) map of pixels of an image of ``(W, H)`` -> model-input pixels."""
@@ -134,7 +146,7 @@ class GraspDetector:
         for start in range(0, len(checked), batch_size):
             chunk = [self.preprocess(img) for img in checked[start:start + batch_size]]
             x = images_to_tensor(np.stack([inp for inp, _ in chunk])).to(self.device)
-            out = self.model(x).float().cpu().numpy()
+            out = self._forward(x).float().cpu().numpy()
             pred = decode_outputs(out, self.head_type, size)
             for j, (_, A) in enumerate(chunk):
                 results.append(pred[[j]].transformed(np.linalg.inv(A)))
