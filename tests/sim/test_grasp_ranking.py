@@ -65,3 +65,31 @@ def test_bin_obstacles_enclose_the_interior():
     # the interior is 0.39 (bin x, world y after the yaw) by 0.53 (world x) between the walls
     floor = boxes[0]
     np.testing.assert_allclose(floor[1, :2] - floor[0, :2], [0.53 + 0.03, 0.39 + 0.03], atol=1e-9)
+
+
+def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_models):
+    from fvitgrasp.geometry.pointcloud import estimate_normals
+    from fvitgrasp.sim.grasping import GraspSearchSettings, GripperCollisionChecker, search_grasps
+
+    scenario = Scenario("004_sugar_box", 0)
+    bin1 = scenario.bins[0]
+    floor_z = bin1.X_WB()[2, 3] + bin1.floor_height
+    cloud = _box_cloud(size=(0.05, 0.09, 0.08), centre=bin1.X_WB()[:3, 3] + [0.0, 0.0, bin1.floor_height + 0.04])
+    cloud = cloud[cloud[:, 2] > floor_z + 0.004]
+    normals = estimate_normals(cloud, 12, viewpoint_W=cloud.mean(axis=0) + [0.0, 0.0, 1.0])
+    checker = GripperCollisionChecker(scenario)
+    calls = []
+    clearance = checker.clearance
+    checker.clearance = lambda X: (calls.append(len(X)), clearance(X))[1]
+
+    every = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                          settings=GraspSearchSettings(max_feasible=None))
+    n_every = sum(calls)
+    calls.clear()
+    first = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                          settings=GraspSearchSettings(max_feasible=8))
+    assert every.feasible.sum() > 24, "the box must offer many feasible grasps for this test"
+    assert 8 <= first.feasible.sum() < every.feasible.sum()  # it stops after the chunk reaching 8
+    np.testing.assert_array_equal(first.X_WG[:8], every.X_WG[:8])  # the planner's 8, best first
+    assert sum(calls) < n_every / 2
+    assert np.isnan(first.clearance).sum() > 0  # the rest were never checked

@@ -5,11 +5,12 @@ and floor passed to it as world boxes, so it already rejects fingers inside them
 the best candidates again with Drake's own collision geometry: a scratch ``MultibodyPlant``
 holds a free-floating WSG 50 (fingers fully open) and the bins, and
 ``ComputeSignedDistancePairwiseClosestPoints`` on its ``SceneGraph`` gives each candidate's
-clearance at the grasp and at the pre-grasp pose. Candidates that approach from below or
-hold only one visible face between the fingers are dropped, the rest re-ranked (lever arm
-of gravity about the closing axis, level closing axis, spare opening; see
-:func:`search_grasps`). The survivors, best first, go to the motion planner, which tries them
-in order.
+clearance at the grasp and at the pre-grasp pose. Candidates are ranked (lever arm of
+gravity about the closing axis, level closing axis, spare opening; see
+:func:`search_grasps`); those that approach from below, hold only one visible face between
+the fingers or touch a bin are dropped, checked best ranked first until
+``GraspSearchSettings.max_feasible`` have passed (the stopping rule). The survivors, best
+first, go to the motion planner, which tries them in order.
 
 Gripper dimensions come from one :class:`~fvitgrasp.geometry.gripper.GripperSpec`.
 """
@@ -45,6 +46,8 @@ class GraspSearchSettings:
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
     width_margin: float = 0.03         # free opening (m) wanted beside the object ...
     width_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
+    max_feasible: int | None = 8       # stop checking once this many, best ranked, passed
+                                       # (the planner tries 8 per pick); None: check them all
 
 
 @dataclass
@@ -53,7 +56,8 @@ class GraspSearchResult:
 
     grasps: AntipodalGrasps
     feasible: np.ndarray                 # (K,) bool, same order as ``grasps``
-    clearance: np.ndarray                # (K,) metres at the grasp pose
+    clearance: np.ndarray                # (K,) metres (grasp and pre-grasp pose); NaN: not
+                                         # checked (the search stopped, see max_feasible)
     reason: str = ""                     # why nothing is feasible (empty when something is)
     rank_score: np.ndarray | None = None  # (K,) the score the candidates are ordered by
 
@@ -185,21 +189,32 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # one-sided candidates are dropped: every object here is thicker than ``min_width``.
     # The extent is taken over the whole closing region (the fingers' full length), so a
     # top face seen between the fingers counts even when the pads reach below it.
-    extent = closing_extent(grasps.X_WG, p_W, gripper)
-    feasible = (grasps.top_down >= s.min_top_down) & (extent >= s.min_width)
-    clearance = np.full(K, -np.inf)
-    idx = np.flatnonzero(feasible)
-    if len(idx):
-        X = grasps.X_WG[idx]
-        c_grasp = checker.clearance(X)
-        X_pre = X.copy()
-        X_pre[:, :3, 3] -= scenario.gripper.pregrasp_distance * X[:, :3, 1]
-        c_pre = checker.clearance(X_pre)
-        clearance[idx] = np.minimum(c_grasp, c_pre)
-        feasible[idx] = clearance[idx] >= s.clearance
     rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
         - s.width_weight * np.maximum(0.0, s.width_margin - (gripper.pad_gap() - grasps.width)) / 0.01
+    candidates = np.flatnonzero(grasps.top_down >= s.min_top_down)
+    candidates = candidates[np.argsort(-rank_score[candidates], kind="stable")]
+    feasible = np.zeros(K, dtype=bool)
+    clearance = np.full(K, -np.inf)
+    checked = np.zeros(K, dtype=bool)
+    wanted = K if s.max_feasible is None else max(1, int(s.max_feasible))
+    # The checks run best ranked first, a few at a time, and stop once ``wanted`` passed:
+    # the ranking does not depend on them, so the first ``wanted`` feasible candidates are
+    # the same as when every candidate is checked.
+    step = max(4, min(wanted, 16))
+    for start in range(0, len(candidates), step):
+        idx = candidates[start:start + step]
+        checked[idx] = True
+        idx = idx[closing_extent(grasps.X_WG[idx], p_W, gripper) >= s.min_width]
+        if len(idx):
+            X = grasps.X_WG[idx]
+            X_pre = X.copy()
+            X_pre[:, :3, 3] -= scenario.gripper.pregrasp_distance * X[:, :3, 1]
+            clearance[idx] = np.minimum(checker.clearance(X), checker.clearance(X_pre))
+            feasible[idx] = clearance[idx] >= s.clearance
+        if feasible.sum() >= wanted:
+            break
+    clearance[~checked] = np.nan
     order = np.argsort(-np.where(feasible, rank_score, -np.inf), kind="stable")
     grasps = _reorder(grasps, order)
     feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]

@@ -264,7 +264,7 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     in a fresh context each time.
     """
     from fvitgrasp.sim import perception
-    from fvitgrasp.sim.grasping import search_grasps
+    from fvitgrasp.sim.grasping import GraspSearchSettings, search_grasps
     from fvitgrasp.sim.station import build_scene_diagram, rigid_transform, settle_object
 
     X_WO = settle_object(scenario)
@@ -293,7 +293,9 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     if len(obs.p_W) < 30:
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
         return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
-    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker)
+    # labels are every feasible candidate, so the search checks them all
+    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker,
+                          settings=GraspSearchSettings(max_feasible=None))
     verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(),
                                   float(scenario.bins[0].X_WB()[2, 3] + scenario.bins[0].floor_height))
     # an episode ends such a scene as "ungraspable" before any detector looks at it
