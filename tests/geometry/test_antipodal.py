@@ -246,6 +246,33 @@ def test_obstacle_check_is_exact_for_a_tilted_gripper():
             assert hit == (gap < 0), (gap, ev.reason[0])
 
 
+def test_obstacles_out_of_reach_are_skipped_without_changing_any_answer():
+    """Skipping obstacles beyond the gripper's reach gives the all-obstacles answer, on
+    random poses around boxes placed just inside and just outside that reach."""
+    from fvitgrasp.geometry.antipodal import _boxes_overlap_obstacles, _obstacles_within_reach
+
+    rng = np.random.default_rng(5)
+    swept = WSG_50.collision_boxes()
+    swept[:, 0, 1] -= 0.1
+    corners = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
+    reach = np.linalg.norm(np.where(corners[None] == 0, swept[:, None, 0], swept[:, None, 1]), axis=-1).max()
+    lo = rng.uniform(-0.05, 0.05, size=(40, 3)) + rng.choice([-1, 1], size=(40, 3)) * rng.uniform(
+        0.5 * reach, 1.3 * reach, size=(40, 1))
+    obstacles = np.stack([lo, lo + rng.uniform(0.01, 0.1, size=(40, 3))], axis=1)
+    q = rng.normal(size=(300, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, a, b, c = q.T
+    R = np.stack([np.stack([1 - 2 * (b * b + c * c), 2 * (a * b - c * w), 2 * (a * c + b * w)], -1),
+                  np.stack([2 * (a * b + c * w), 1 - 2 * (a * a + c * c), 2 * (b * c - a * w)], -1),
+                  np.stack([2 * (a * c - b * w), 2 * (b * c + a * w), 1 - 2 * (a * a + b * b)], -1)], 1)
+    p = rng.uniform(-0.03, 0.03, size=(300, 3))
+    near = _obstacles_within_reach(obstacles, p, reach)
+    every = _boxes_overlap_obstacles(swept, R, p, obstacles)
+    assert 0 < len(near) < len(obstacles)  # some skipped, some kept
+    assert 0 < every.sum() < len(every)     # some poses touch, some do not
+    np.testing.assert_array_equal(_boxes_overlap_obstacles(swept, R, p, near), every)
+
+
 def test_candidate_frames_put_the_seed_on_the_open_left_finger():
     p = np.array([[0.1, 0.2, 0.3], [0.0, 0.0, 0.5]])
     n = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # a side normal and a vertical one

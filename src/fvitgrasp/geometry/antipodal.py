@@ -276,6 +276,18 @@ def _box_mask(x, y, z, box: np.ndarray, slabs: dict) -> np.ndarray:
     return slabs[key] & (x >= box[0, 0]) & (x <= box[1, 0])
 
 
+def _obstacles_within_reach(obstacles_W: np.ndarray, p_WG: np.ndarray, reach: float) -> np.ndarray:
+    """The obstacle boxes that any gripper at the origins ``p_WG`` (C, 3) could touch: those
+    meeting the origins' bounding box grown by ``reach`` (the farthest gripper box corner
+    from G). The others are farther than ``reach`` from every origin, so they cannot
+    overlap, and the separating-axis test need not visit them (e.g. the other bin)."""
+    if len(obstacles_W) == 0 or len(p_WG) == 0:
+        return obstacles_W
+    lo, hi = p_WG.min(axis=0) - reach, p_WG.max(axis=0) + reach
+    near = np.all((obstacles_W[:, 0] <= hi) & (obstacles_W[:, 1] >= lo), axis=1)
+    return obstacles_W[near]
+
+
 def _boxes_overlap_obstacles(
     boxes_G: np.ndarray, R_WG: np.ndarray, p_WG: np.ndarray, obstacles_W: np.ndarray
 ) -> np.ndarray:
@@ -368,6 +380,8 @@ def evaluate_grasps(
     swept = gripper.collision_boxes()  # palm, left, right at full opening
     swept[:, 0, 1] -= approach_distance  # each box swept back along -y_G over the approach
     finger_half_z = gripper.finger_size[2] / 2
+    corners_G = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
+    reach = float(np.linalg.norm(np.where(corners_G[None] == 0, swept[:, None, 0], swept[:, None, 1]), axis=-1).max())
 
     out_X = X_WG.copy()
     reason_code = np.full(C, -1, dtype=int)
@@ -405,7 +419,8 @@ def evaluate_grasps(
 
         # A box translated along its own y axis sweeps exactly a longer box: checking the
         # swept boxes covers the whole straight approach, not just its two ends.
-        hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], obstacles)
+        near = _obstacles_within_reach(obstacles, out_X[sl, :3, 3], reach)
+        hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], near)
         from_below = -R[:, 2, 1] < min_top_down
 
         # Each further stage only looks at the candidates the previous one kept.
