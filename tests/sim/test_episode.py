@@ -26,8 +26,10 @@ def test_one_episode_moves_the_object_to_the_other_bin(drake_models, tmp_path):
     assert (rec["source_bin"], rec["target_bin"]) == ("bin1", "bin2")
     assert summary["n_episodes"] == 1 and summary["success_rate"] == 1.0
     for key in ("t_perception_s", "t_render_s", "t_cloud_s", "t_grasp_search_s", "t_planning_s",
-                "t_start_to_plan_s", "t_wall_s", "t_first_render_s"):
+                "t_start_to_plan_s", "t_wall_s", "t_first_render_s", "t_station_warmup_s"):
         assert rec[key] > 0, key
+    # the clock covers look, search and planning only, not the station's warm-up
+    assert rec["t_start_to_plan_s"] < rec["t_wall_s"] - rec["t_station_warmup_s"] - rec["t_first_render_s"]
     assert rec["t_detector_s"] == 0 and rec["n_region_fallbacks"] == 0 and not rec["ungraspable"]
     assert rec["t_method_s"] == pytest.approx(rec["t_cloud_s"] + rec["t_grasp_search_s"])
     assert rec["n_points_processed"] > rec["n_cloud_points"] > 100

@@ -4,10 +4,11 @@ Each of the N scenes (object ``i % n_objects``, drop seed ``--seed + i // n_obje
 whole-bin drops by default) is run by both methods, one after the other, the order
 alternating from scene to scene so that machine load affects both alike. Both methods use
 the same stopping rule: the antipodal search draws the same number of seeds (120) on its
-cloud, keeps the best 100 candidates, checks them against the bins, and the planner tries
-the feasible ones best first, stopping at the first that plans. Each episode warms its
-station's renderer before the clock starts (a station that runs many picks has a warm
-renderer); the cold first frame is recorded apart (``t_first_render_s``).
+cloud, keeps the best 100 candidates, checks them against the bins best ranked first until
+8 pass, and the planner tries those best first, stopping at the first that plans. Each
+episode warms its station before the clock starts (a station that runs many picks has a
+warm renderer and running controllers): the cold first frame (``t_first_render_s``) and
+the first 0.2 s of simulated time (``t_station_warmup_s``) are recorded apart.
 
 Writes into ``--out``: ``episodes.json`` (every record, both methods), ``compare.json``
 (``{"geometric": S, "hybrid": S, "ratios": ...}``, each S shaped like ``summary.json``), a
@@ -119,9 +120,10 @@ def handle(args: argparse.Namespace) -> int:
     return 0
 
 
-STOPPING_RULE = ("both methods: 120 antipodal seeds on the searched cloud, the best 100 candidates checked "
-                 "against the bins, the planner tries the feasible ones best first and stops at the first "
-                 "that plans; renderer warmed before the clock starts")
+STOPPING_RULE = ("both methods: 120 antipodal seeds on the searched cloud, the best 100 candidates ranked "
+                 "and checked against the bins best first until 8 pass, the planner tries those best first "
+                 "and stops at the first that plans; renderer warmed and the station's first 0.2 s "
+                 "simulated before the clock starts")
 
 
 def compare_report(selected: dict[str, list[dict]]) -> dict:
@@ -178,6 +180,7 @@ def markdown_table(report: dict) -> str:
         ("grasp search (s)", _cell(g, "t_grasp_search_s"), _cell(h, "t_grasp_search_s"), ratio("t_grasp_search_s")),
         ("motion planning (s)", _cell(g, "t_planning_s"), _cell(h, "t_planning_s"), ratio("t_planning_s")),
         ("cold first render, apart (s)", _cell(g, "t_first_render_s"), _cell(h, "t_first_render_s"), ""),
+        ("station warm-up, apart (s)", _cell(g, "t_station_warmup_s"), _cell(h, "t_station_warmup_s"), ""),
         ("depth pixels lifted", _cell(g, "n_points_processed", fmt="{:.0f}"),
          _cell(h, "n_points_processed", fmt="{:.0f}"), ratio("n_points_processed")),
         ("grasp candidates evaluated", _cell(g, "n_grasp_candidates", fmt="{:.1f}"),

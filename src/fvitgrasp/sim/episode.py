@@ -17,8 +17,8 @@ first. One episode:
    bin* at the end.
 
 Wall times of steps 2-4 are measured as the paper does and summed over the pick attempts;
-``t_start_to_plan_s`` runs from the start of the station simulation to the first completed
-plan. Failures end the episode with a reason in the record; they do not raise.
+``t_start_to_plan_s`` runs from the start of the pick (station ready: renderer warm, the
+first ``warmup_time`` of simulated time done) to the first completed plan. Failures end the episode with a reason in the record; they do not raise.
 """
 
 from __future__ import annotations
@@ -49,7 +49,9 @@ class EpisodeResult:
     search: the part the method changes), ``t_planning_s``; ``t_start_to_plan_s`` from the
     start of the station simulation to the first completed plan (the paper's measure);
     ``t_first_render_s`` the cold first render of a fresh station, paid before the clock
-    starts when the renderer is warmed up (``EpisodeOptions.warm_renderer``).
+    starts when the renderer is warmed up (``EpisodeOptions.warm_renderer``);
+    ``t_station_warmup_s`` the wall time of the station's first ``warmup_time`` of simulated
+    time (controllers take hold, contacts settle), also before the clock.
     """
 
     object: str
@@ -67,6 +69,7 @@ class EpisodeResult:
     t_planning_s: float = 0.0
     t_start_to_plan_s: float = 0.0
     t_first_render_s: float = 0.0
+    t_station_warmup_s: float = 0.0
     t_wall_s: float = 0.0
     sim_time_s: float = 0.0
     t_execution_wall_s: float = 0.0
@@ -116,6 +119,7 @@ class EpisodeOptions:
 
     ``warm_renderer``: render once before the clock starts (a station that runs many picks
     has a warm renderer); the cold render's time is recorded apart (``t_first_render_s``).
+    ``warmup_time`` (s of simulated time) runs before the clock too (``t_station_warmup_s``).
     """
 
     out_dir: Path | None = None
@@ -317,9 +321,14 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         perception.look(ep.station, ep.ctx, source)
         rec.t_first_render_s = time.perf_counter() - t0
 
-    ep.picture("before")  # outside the clock: the picture camera is for people, not the method
-    t_start = time.perf_counter()  # the station simulation starts: the paper's clock
+    # Outside the clock, as for a station that runs many picks: the first ``warmup_time`` of
+    # simulated time (the controllers take hold, contacts settle) and the picture camera,
+    # which is for people, not for the method.
+    t0 = time.perf_counter()
     ep.sim.AdvanceTo(opts.warmup_time)
+    rec.t_station_warmup_s = time.perf_counter() - t0
+    ep.picture("before")
+    t_start = time.perf_counter()  # the station is ready and the pick starts: the paper's clock
     view, points = ep.look(source)
     if len(points) < opts.min_object_points:  # first bin empty: look into the second one
         view, points = ep.look(target)
@@ -515,7 +524,7 @@ def _plot_cloud(path: Path, p_W: np.ndarray, X_WG, grasps) -> str:
 
 # ------------------------------------------------------------------------------ trials
 TIME_KEYS = ("t_render_s", "t_cloud_s", "t_perception_s", "t_detector_s", "t_grasp_search_s", "t_method_s",
-             "t_planning_s", "t_start_to_plan_s", "t_first_render_s", "t_wall_s", "sim_time_s",
+             "t_planning_s", "t_start_to_plan_s", "t_first_render_s", "t_station_warmup_s", "t_wall_s", "sim_time_s",
              "t_execution_wall_s")
 COUNT_KEYS = ("n_points_processed", "n_cloud_points", "n_grasp_candidates", "n_feasible_grasps",
               "n_region_fallbacks")
