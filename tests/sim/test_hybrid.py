@@ -140,6 +140,9 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
     found = proposal.found
     assert found.feasible.any()
     np.testing.assert_array_equal(found.grasps.seed_index < len(proposal.p_W), True)
+    wider = proposal.widen(view, scenario, np.random.default_rng(0), checker)  # when none plans
+    assert len(wider.p_W) == len(whole_cloud) and "plans" in wider.fallback
+    assert wider.info["region_corners"] == proposal.info["region_corners"] and wider.t_detector_s == 0
 
 
 @pytest.mark.sim
@@ -173,6 +176,39 @@ def test_one_hybrid_episode_moves_the_object_to_the_other_bin(view, whole_cloud,
     assert predictor.calls == rec.n_attempts and rec.n_region_fallbacks == 0
     assert rec.n_cloud_points < len(whole_cloud) and rec.t_detector_s > 0
     assert rec.t_method_s == pytest.approx(rec.t_cloud_s + rec.t_detector_s + rec.t_grasp_search_s)
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_candidates_that_do_not_plan_widen_to_the_whole_bin(scenario):
+    """A proposal none of whose candidates plans (here: moved 2 m out of the robot's reach)
+    is widened to the whole bin, and the episode still moves the object."""
+    import dataclasses
+
+    from fvitgrasp.sim.episode import run_episode
+
+    class Unreachable:
+        name = "hybrid"
+        widened = 0
+
+        def propose(self, view, scenario, rng, checker):
+            p = GeometricProposer().propose(view, scenario, rng, checker)
+            X = p.found.grasps.X_WG.copy()
+            X[:, :3, 3] += [2.0, 0.0, 0.0]
+            found = dataclasses.replace(p.found, grasps=dataclasses.replace(p.found.grasps, X_WG=X))
+            return dataclasses.replace(p, found=found, widen=self.widen)
+
+        def widen(self, view, scenario, rng, checker):
+            self.widened += 1
+            p = GeometricProposer().propose(view, scenario, rng, checker)
+            p.fallback = "no candidate in the detected region plans"
+            return p
+
+    proposer = Unreachable()
+    rec = run_episode(scenario, proposer)
+    assert rec.success, rec.reason
+    assert proposer.widened == 1 and rec.n_region_fallbacks == 1
+    assert [p["fallback"] for p in rec.proposals] == ["", "no candidate in the detected region plans"]
 
 
 def test_sim_modules_do_not_import_torch():

@@ -214,7 +214,24 @@ class _Episode:
         v = self.plant.EvalBodySpatialVelocityInWorld(self.plant_ctx, self.station.handles.object_body)
         return bool(np.linalg.norm(v.translational()) < self.opts.resting_speed)
 
-    # -- planning and moving --------------------------------------------------------------
+    # -- proposing, planning and moving ---------------------------------------------------
+    def propose(self, proposer, view, rng):
+        """Ask ``proposer`` (an object with ``propose`` or a widening callable) for
+        candidates on ``view`` and count the call into the record."""
+        call = proposer.propose if hasattr(proposer, "propose") else proposer
+        proposal = call(view, self.scenario, rng, self.tools.checker)
+        self.rec.add_proposal(proposal)
+        self.rec.t_perception_s += proposal.t_cloud_s
+        self.data.update(view=view, proposal=proposal)
+        return proposal
+
+    def plan_timed(self, proposal, source: str, target: str):
+        """:meth:`plan`, its wall time added to the record's planning time."""
+        t0 = time.perf_counter()
+        plan, reasons = self.plan(proposal, source, target)
+        self.rec.t_planning_s += time.perf_counter() - t0
+        return plan, reasons
+
     def plan(self, proposal, source: str, target: str):
         """The first of the best candidates that plans, or (None, reasons)."""
         rec, found = self.rec, proposal.found
@@ -349,22 +366,23 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
                 rec.t_start_to_plan_s = time.perf_counter() - t_start
             return ep.finish(_attempt_reason(attempt, verdict.reason), t_episode)
 
-        proposal = proposer.propose(view, scenario, rng, ep.tools.checker)
-        rec.add_proposal(proposal)
-        rec.t_perception_s += proposal.t_cloud_s
-        ep.data.update(view=view, proposal=proposal)
+        proposal = ep.propose(proposer, view, rng)
         if not proposal.found.feasible.any():
             if attempt == 1:
                 rec.t_start_to_plan_s = time.perf_counter() - t_start
             return ep.finish(_attempt_reason(attempt, proposal.found.reason), t_episode)
 
-        t0 = time.perf_counter()
-        plan, reasons = ep.plan(proposal, source, target)
-        rec.t_planning_s += time.perf_counter() - t0
+        plan, reasons = ep.plan_timed(proposal, source, target)
+        if plan is None and proposal.widen is not None:
+            # e.g. the hybrid's region gave candidates, none of which plans: the whole bin
+            proposal = ep.propose(proposal.widen, view, rng)
+            if proposal.found.feasible.any():
+                plan, more = ep.plan_timed(proposal, source, target)
+                reasons += more
         if attempt == 1:
             rec.t_start_to_plan_s = time.perf_counter() - t_start
         if plan is None:
-            common = max(set(reasons), key=reasons.count)
+            common = max(set(reasons), key=reasons.count) if reasons else proposal.found.reason
             return ep.finish(_attempt_reason(
                 attempt, f"no feasible motion plan for {len(reasons)} grasp candidates (most often: {common})"),
                 t_episode)

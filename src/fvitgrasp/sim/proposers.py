@@ -13,7 +13,8 @@ it is.
   normals; the antipodal search and its checks run on that small cloud. The bins' walls and
   floor the checks need come from the scenario's geometry, not from discarded points. When
   the region holds too few points, or no feasible grasp, the whole bin is searched as the
-  geometric method does, and the proposal says so (``fallback``).
+  geometric method does, and the proposal says so (``fallback``); when the region's
+  candidates all fail to plan, the episode asks the proposal to ``widen`` to the whole bin.
 
 The predictor is passed in (anything with ``predict(rgb) -> GraspRects``; in practice
 :class:`fvitgrasp.inference.GraspDetector`), so ``sim`` never imports torch. Load it *before*
@@ -22,9 +23,10 @@ the first VTK render in a process (see :mod:`fvitgrasp.sim.hybrid`).
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -53,6 +55,10 @@ class Proposal:
     n_points_processed: int = 0   # depth pixels lifted into the world
     fallback: str = ""            # why the whole bin was searched after all (empty: it was not)
     info: dict = field(default_factory=dict)
+    # A wider search to fall back on when none of these candidates plans (the hybrid's
+    # region -> the whole bin): ``widen(view, scenario, rng, checker) -> Proposal``; None
+    # when there is nothing wider.
+    widen: Callable | None = field(default=None, repr=False)
 
     @property
     def t_method_s(self) -> float:
@@ -140,7 +146,8 @@ class HybridProposer:
         else:
             found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search)
             t2 = time.perf_counter()
-            proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info)
+            proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
+                                widen=functools.partial(self._widen, info=info))
             if not found.feasible.any():
                 reason = "no feasible grasp in the detected region"
         if not reason:
@@ -153,4 +160,11 @@ class HybridProposer:
         whole.n_points_processed += int(len(u))
         whole.fallback = reason
         whole.info = info
+        return whole
+
+    def _widen(self, view: BinView, scenario, rng: np.random.Generator, checker, info: dict) -> Proposal:
+        """The whole bin, searched after the region's candidates all failed to plan."""
+        whole = _whole_bin(view, scenario, rng, checker, self.cloud, None)
+        whole.fallback = "no candidate in the detected region plans"
+        whole.info = dict(info)
         return whole
