@@ -60,3 +60,30 @@ def test_a_flat_cracker_box_ends_quickly_as_ungraspable(drake_models):
     assert rec.ungraspable and not rec.success
     assert rec.reason.startswith("ungraspable:") and rec.object_extents["min_width_m"] > 0.115
     assert rec.t_planning_s == 0 and rec.n_grasp_candidates == 0 and rec.t_execution_wall_s == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("obj, seed, before", [
+    # a mustard bottle lying diagonally: the best-scored grasps closed across the diagonal,
+    # the fingers came down on the (unseen) far corners of its collision box, and it shot
+    # out of the gripper onto bin2's rim ("object ended outside both bins")
+    ("006_mustard_bottle", 101, "diagonal squeeze"),
+    # a gelatin box leaning on a wall: the only feasible grasps pinched its top edge with the
+    # fingertips and slipped off three times ("object ended in bin1")
+    ("009_gelatin_box", 100, "pinch on the top edge"),
+])
+def test_grasps_that_slipped_now_hold(drake_models, obj, seed, before):
+    import dataclasses
+
+    import numpy as np
+
+    from fvitgrasp.sim.episode import run_episode
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario(obj, seed)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    rec = run_episode(scenario)
+    assert rec.success, f"{before}: {rec.reason}"
+    assert rec.n_attempts == 1
+    x, y, _ = np.asarray(rec.X_WO_final)[:3, 3]
+    assert abs(x) < 0.15 and abs(y + 0.58) < 0.2  # set down in the middle of bin2, away from the rims

@@ -93,3 +93,34 @@ def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_mod
     np.testing.assert_array_equal(first.X_WG[:8], every.X_WG[:8])  # the planner's 8, best first
     assert sum(calls) < n_every / 2
     assert np.isnan(first.clearance).sum() > 0  # the rest were never checked
+
+
+def test_grip_depth_tells_a_pinch_on_the_top_edge_from_a_grip_down_the_sides():
+    from fvitgrasp.sim.grasping import grip_depth
+
+    cloud = _box_cloud()  # top face at z = 0.055
+    c = cloud.mean(axis=0)
+    deep = _top_down([c[0], c[1], 0.035])     # pads' middle 2 cm below the top
+    pinch = _top_down([c[0], c[1], 0.053])    # pads' middle 2 mm below the top
+    above = _top_down([c[0], c[1], 0.2])      # nothing between the fingers
+    d = grip_depth(np.stack([deep, pinch, above]), cloud, WSG_50)
+    np.testing.assert_allclose(d[:2], [0.02, 0.002], atol=1e-6)
+    assert d[2] == -np.inf
+
+
+def test_narrow_axis_of_an_elongated_footprint_and_none_for_a_round_one():
+    from fvitgrasp.sim.grasping import axis_misalignment, narrow_axis
+
+    yaw = 0.6
+    long_W = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    cloud = _box_cloud(size=(0.16, 0.06, 0.05), centre=(0.0, 0.0, 0.0))
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    a = narrow_axis(cloud @ R.T)
+    assert abs(a @ long_W) < 1e-6 and abs(a[2]) == 0  # across the long side
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    can = np.column_stack([0.03 * np.cos(t), 0.03 * np.sin(t), np.zeros_like(t)])
+    assert narrow_axis(can) is None
+    along, across = _top_down([0, 0, 0.1], long_W), _top_down([0, 0, 0.1], a)
+    diagonal = _top_down([0, 0, 0.1], (long_W + a) / np.sqrt(2))
+    np.testing.assert_allclose(axis_misalignment(np.stack([across, diagonal, along]), a),
+                               [0.0, np.sqrt(0.5), 1.0], atol=1e-9)

@@ -523,6 +523,7 @@ def sample_antipodal_grasps(
     curvature: np.ndarray | None = None,
     max_curvature: float = 0.03,
     top_face_cos: float | None = 0.9,
+    top_face_yaw: float | None = None,
     max_grasps: int = 10,
     **scoring,
 ) -> AntipodalGrasps:
@@ -539,6 +540,8 @@ def sample_antipodal_grasps(
     faces (``n_z >= top_face_cos``; None: off) get straight-down approaches at
     ``n_rotations`` yaws (randomly offset per seed) instead of rolls, see
     :func:`antipodal_candidate_frames`; ``roll`` then holds the yaw and ``top_face`` is set.
+    ``top_face_yaw`` (rad) fixes those yaws' offset for every seed (e.g. the closing axis
+    across the object's narrow side), so that the first of them lies along it.
     ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``,
     ``approach_distance``, ``min_contact_points``, ``min_width``, ``min_top_down``,
     ``contact_band``, ``max_contact_angle_deg``, ``top_down_weight``, ``offcentre_weight``,
@@ -578,6 +581,8 @@ def sample_antipodal_grasps(
     rolls = np.linspace(-max_roll, max_roll, n_rotations) if n_rotations > 1 else np.zeros(1)
 
     yaw_offsets = rng.uniform(0.0, np.pi / n_rotations, size=len(seeds))
+    if top_face_yaw is not None:
+        yaw_offsets[:] = float(top_face_yaw)
     X = antipodal_candidate_frames(
         p_W[seeds], n_W[seeds], gripper, rolls, depths, top_face_cos=top_face_cos, yaw_offsets=yaw_offsets
     )

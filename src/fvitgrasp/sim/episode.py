@@ -185,6 +185,7 @@ class _Episode:
         self.plant = self.station.plant
         self.plant_ctx = self.plant.GetMyContextFromRoot(self.ctx)
         self.data: dict = {}  # what the pictures are drawn from
+        self.object_centre_W = None  # of the latest look
         self.pictures: dict[str, str] = {}
 
     # -- looking --------------------------------------------------------------------------
@@ -199,6 +200,8 @@ class _Episode:
         t2 = time.perf_counter()
         self.rec.t_render_s += t1 - t0
         self.rec.t_perception_s += t2 - t0
+        # where the object is set down from: the middle of what the camera sees of it
+        self.object_centre_W = (points.min(axis=0) + points.max(axis=0)) / 2 if len(points) else None
         return view, points
 
     def picture(self, key: str) -> None:
@@ -235,6 +238,7 @@ class _Episode:
     def plan(self, proposal, source: str, target: str):
         """The first of the best candidates that plans, or (None, reasons)."""
         rec, found = self.rec, proposal.found
+        object_centre_W = self.object_centre_W
         rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
         q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
         reasons = []
@@ -243,7 +247,7 @@ class _Episode:
             hang = X_WG[2, 3] - proposal.p_W[:, 2].min()  # how far the object reaches below G
             lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
             candidate = self.tools.planner.plan_pick_and_place(X_WG, q_now, self.ctx.get_time(), source,
-                                                               target, lift_z)
+                                                               target, lift_z, object_centre_W)
             rec.n_ik_solves += candidate.n_ik_solves
             if candidate.success:
                 rec.grasp_rank, rec.grasp_score = int(rank), float(found.grasps.score[rank])

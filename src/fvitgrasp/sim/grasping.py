@@ -33,6 +33,8 @@ class GraspSearchSettings:
     """Settings of the antipodal search (see ``sample_antipodal_grasps``) and the filters."""
 
     n_seeds: int = 120
+    n_top_seeds: int = 24              # extra seeds on upward faces: straight-down approaches
+                                       # at yaws from the preferred closing axis (see below)
     n_rotations: int = 5
     depths: tuple = (0.0, 0.012, 0.025, 0.04)
     seed_max_normal_z: float = 0.9     # seed only where |n_z| < this (see search_grasps)
@@ -46,6 +48,10 @@ class GraspSearchSettings:
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
     width_margin: float = 0.03         # free opening (m) wanted beside the object ...
     width_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
+    min_grip_depth: float = 0.015     # pads' middle this far below the object's top between them
+    depth_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
+    axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
+                                       # horizontal closing axis and the preferred one
     max_feasible: int | None = 8       # stop checking once this many, best ranked, passed
                                        # (the planner tries 8 per pick); None: check them all
 
@@ -144,11 +150,16 @@ class GripperCollisionChecker:
 def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name: str,
                   rng: np.random.Generator, checker: GripperCollisionChecker,
                   settings: GraspSearchSettings | None = None, gripper: GripperSpec = WSG_50,
-                  seed_mask: np.ndarray | None = None) -> GraspSearchResult:
+                  seed_mask: np.ndarray | None = None,
+                  closing_axis_W: np.ndarray | None = None) -> GraspSearchResult:
     """Antipodal candidates on the cloud of ``bin_name``, checked against the bins by Drake.
 
     ``seed_mask`` (N,) restricts where grasps are seeded (the hybrid method's predicted
-    region); the whole cloud is still used for collisions and scoring.
+    region); the whole cloud is still used for collisions and scoring. ``closing_axis_W``
+    (a horizontal direction) is the preferred closing axis: across the object's narrow
+    side (:func:`narrow_axis`) or the detector's predicted rectangle; candidates pay
+    ``axis_weight`` times the sine of their horizontal angle to it. A box or bottle squeezed
+    across a diagonal has its far corners under the fingers, where one camera cannot see.
 
     Choices made here, on top of the sampler:
 
@@ -156,6 +167,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
       seed_max_normal_z``): a seed's normal becomes the closing axis, so an upward normal
       (the top face of an object on the floor) can only give a sideways approach with one
       finger under the object, which is never feasible in a bin.
+    * Candidates whose pads reach less than ``min_grip_depth`` below the object's top
+      between the fingers (:func:`grip_depth`) pay ``depth_weight`` per cm short.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
       the horizontal lever arm (per cm) from the closing axis to the cloud's centroid:
       gravity's torque about the closing axis turns a held object in the pads (the pads'
@@ -174,11 +187,21 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     if mask.sum() < 10:  # nothing but flat faces seen: fall back to the given mask / all points
         mask = seed_mask
     obstacles = np.concatenate([bin_obstacle_boxes(b) for b in scenario.bins])
-    grasps = sample_antipodal_grasps(
-        p_W, n_W, gripper, rng, n_seeds=s.n_seeds, n_rotations=s.n_rotations, depths=s.depths,
-        max_roll=np.deg2rad(s.max_roll_deg), seed_mask=mask, obstacles_W=obstacles,
-        max_grasps=s.max_grasps, approach_distance=scenario.gripper.pregrasp_distance,
-        top_down_weight=s.top_down_weight)
+    common = dict(n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles, max_grasps=s.max_grasps,
+                  approach_distance=scenario.gripper.pregrasp_distance, top_down_weight=s.top_down_weight)
+    grasps = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=s.n_seeds,
+                                     max_roll=np.deg2rad(s.max_roll_deg), seed_mask=mask, **common)
+    # Upward faces give straight-down approaches with a horizontal closing axis; the first
+    # of their yaws is the preferred axis, so a box or a lying bottle can be taken across
+    # its narrow side even when its side faces are hidden from the camera.
+    top = np.asarray(n_W)[:, 2] >= s.seed_max_normal_z
+    if seed_mask is not None:
+        top &= np.asarray(seed_mask, dtype=bool)
+    if s.n_top_seeds > 0 and top.sum() >= 3:
+        yaw = None if closing_axis_W is None else float(np.arctan2(closing_axis_W[1], closing_axis_W[0]))
+        down = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=s.n_top_seeds, seed_mask=top,
+                                       top_face_yaw=yaw, **common)
+        grasps = _merge(grasps, down, s.max_grasps)
     K = len(grasps)
     if K == 0:
         return GraspSearchResult(grasps, np.zeros(0, bool), np.zeros(0),
@@ -192,6 +215,10 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
         - s.width_weight * np.maximum(0.0, s.width_margin - (gripper.pad_gap() - grasps.width)) / 0.01
+    rank_score = rank_score - s.depth_weight * np.maximum(
+        0.0, s.min_grip_depth - grip_depth(grasps.X_WG, p_W, gripper)) / 0.01
+    if closing_axis_W is not None:
+        rank_score = rank_score - s.axis_weight * axis_misalignment(grasps.X_WG, closing_axis_W)
     candidates = np.flatnonzero(grasps.top_down >= s.min_top_down)
     candidates = candidates[np.argsort(-rank_score[candidates], kind="stable")]
     feasible = np.zeros(K, dtype=bool)
@@ -226,6 +253,47 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
 
 
+def grip_depth(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
+    """(K,) how far (m, along the approach y_G) the middle of the contact pads lies below the
+    highest cloud point between the open fingers; negative when the pads stop above it,
+    -inf with nothing between them. A pinch on the top edge (a few millimetres) slips when
+    the fingers close; a grip that reaches down the object's sides holds."""
+    lo, hi = gripper.closing_region()
+    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
+    P = np.einsum("nj,kji->kni", p_W, R) - np.einsum("kj,kji->ki", t, R)[:, None, :]
+    inside = np.all((P >= lo) & (P <= hi), axis=2)
+    y_top = np.where(inside, P[..., 1], np.inf).min(axis=1)
+    y_pad = gripper.finger_tip_y - gripper.contact_length / 2
+    return y_pad - y_top
+
+
+def narrow_axis(p_W: np.ndarray, min_elongation: float = 1.25) -> np.ndarray | None:
+    """The horizontal direction across the narrow side of the cloud's footprint (the minor
+    principal axis of its x-y spread), or None when the footprint is about round (a standing
+    can: every direction is as good)."""
+    xy = np.asarray(p_W, dtype=float)[:, :2]
+    if len(xy) < 3:
+        return None
+    evals, evecs = np.linalg.eigh(np.cov(xy.T))
+    if evals[0] <= 0 or np.sqrt(evals[1] / evals[0]) < min_elongation:
+        return None
+    return np.array([evecs[0, 0], evecs[1, 0], 0.0])
+
+
+def axis_misalignment(X_WG: np.ndarray, axis_W: np.ndarray) -> np.ndarray:
+    """(K,) |sin| of the angle between each candidate's closing axis x_G, projected on the
+    horizontal plane, and the horizontal ``axis_W`` (direction sign ignored); 1 for a
+    closing axis that is (nearly) vertical."""
+    a = np.asarray(axis_W, dtype=float)[:2]
+    a = a / np.linalg.norm(a)
+    x = X_WG[:, :2, 0]
+    norm = np.linalg.norm(x, axis=1)
+    ok = norm > 0.3
+    out = np.ones(len(X_WG))
+    out[ok] = np.abs(x[ok, 0] * a[1] - x[ok, 1] * a[0]) / norm[ok]
+    return out
+
+
 def closing_extent(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
     """(K,) extent along the closing axis x_G of the cloud points inside each candidate's
     closing region (between the open fingers, over their whole length); 0 when empty."""
@@ -257,7 +325,18 @@ def lever_arm(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.nda
     return out
 
 
+_FIELDS = ("X_WG", "score", "antipodality", "top_down", "offcentre", "width", "n_contact",
+           "seed_index", "roll", "depth", "top_face")
+
+
 def _reorder(g: AntipodalGrasps, order: np.ndarray) -> AntipodalGrasps:
-    fields = ("X_WG", "score", "antipodality", "top_down", "offcentre", "width", "n_contact",
-              "seed_index", "roll", "depth")
-    return dataclasses.replace(g, **{f: getattr(g, f)[order] for f in fields})
+    return dataclasses.replace(g, **{f: getattr(g, f)[order] for f in _FIELDS})
+
+
+def _merge(a: AntipodalGrasps, b: AntipodalGrasps, max_grasps: int) -> AntipodalGrasps:
+    """The best ``max_grasps`` of two samplers' results, best first, with their counts summed."""
+    merged = dataclasses.replace(a, **{f: np.concatenate([getattr(a, f), getattr(b, f)]) for f in _FIELDS},
+                                 n_evaluated=a.n_evaluated + b.n_evaluated,
+                                 rejected={k: a.rejected.get(k, 0) + b.rejected.get(k, 0)
+                                           for k in set(a.rejected) | set(b.rejected)})
+    return _reorder(merged, np.argsort(-merged.score, kind="stable")[:max_grasps])

@@ -9,7 +9,8 @@ with joint limits, a position and an orientation constraint on G, a minimum dist
 bins (a smaller one where the open fingers must reach into the bin) and a cost that keeps the
 arm near the previous keyframe. The place pose is the grasp pose carried by the rigid map that
 takes the source bin onto the target bin (the layout puts both at the same distance from the
-robot base), raised by a clearance, so the object is set down as it was picked up.
+robot base), shifted so that the object's seen centre lands above the target bin's centre and
+raised by a clearance: the object is set down as it was picked up, in the middle of the bin.
 
 Consecutive keyframes are joined by straight joint-space segments with zero velocity at each
 keyframe (cubic Hermite, so every segment stays on its straight line and can be checked for
@@ -176,11 +177,18 @@ class MotionPlanner:
         return np.asarray(result.GetSolution(q))[self.iiwa_q_index]
 
     # ------------------------------------------------------------------ the plan
-    def place_map(self, source_bin: str, target_bin: str) -> np.ndarray:
-        """X_W(W'): the rigid map that carries the source bin onto the target bin."""
+    def place_map(self, source_bin: str, target_bin: str, object_centre_W=None) -> np.ndarray:
+        """X_W(W'): the rigid map that carries the source bin onto the target bin; with
+        ``object_centre_W`` also shifted horizontally so that this point lands above the
+        target bin's centre (an object picked beside a wall or in a corner is set down in
+        the middle, away from the rims, whatever its pose in the source bin)."""
         X_WB1 = self.scenario.bin(source_bin).X_WB()
         X_WB2 = self.scenario.bin(target_bin).X_WB()
-        return X_WB2 @ np.linalg.inv(X_WB1)
+        X = X_WB2 @ np.linalg.inv(X_WB1)
+        if object_centre_W is not None:
+            c = X[:3, :3] @ np.asarray(object_centre_W, dtype=float) + X[:3, 3]
+            X[:2, 3] += X_WB2[:2, 3] - c[:2]
+        return X
 
     def segment_time(self, qa: np.ndarray, qb: np.ndarray, min_time: float) -> float:
         """Duration of a cubic segment qa -> qb whose peak speed (1.5 x mean) stays within a
@@ -189,18 +197,23 @@ class MotionPlanner:
         return float(max(min_time, np.max(1.5 * np.abs(qb - qa) / (frac * self.v_max))))
 
     def plan_pick_and_place(self, X_WG_grasp: np.ndarray, q_start: np.ndarray, t_start: float,
-                            source_bin: str, target_bin: str, lift_z: float) -> Plan:
+                            source_bin: str, target_bin: str, lift_z: float,
+                            object_centre_W=None) -> Plan:
         """Plan one pick at ``X_WG_grasp`` in ``source_bin`` and a place in ``target_bin``.
 
         ``lift_z`` is the world height the gripper frame rises to before moving across (the
-        caller derives it from the object's cloud so the object clears the rims). Both
-        symmetric versions of the grasp (rotated by pi about the approach axis) are tried.
+        caller derives it from the object's cloud so the object clears the rims).
+        ``object_centre_W`` (the seen object's centre) is set down above the target bin's
+        centre (see :meth:`place_map`); None keeps the mirrored pose. Both symmetric
+        versions of the grasp (rotated by pi about the approach axis) are tried.
         """
         tm = self.scenario.timings
         gr = self.scenario.gripper
         n_ik0 = self.n_ik
         approach_W = X_WG_grasp[:3, 1]
-        X_place_map = self.place_map(source_bin, target_bin)
+        X_place_map = self.place_map(source_bin, target_bin, object_centre_W)
+        # seeds for the place keyframes: the pick's, turned by the bins' yaw about the base
+        base_yaw = self._base_yaw(self.place_map(source_bin, target_bin))
         last_reason = "inverse kinematics found no pre-grasp configuration"
         for flip in (0.0, np.pi):  # the gripper is symmetric about its approach axis
             X_grasp = X_WG_grasp @ _rot_y(flip)
@@ -213,7 +226,7 @@ class MotionPlanner:
             poses["place"] = _translate(X_place_map @ X_grasp, [0, 0, tm.place_clearance])
             poses["retreat"] = _translate(poses["place"], -gr.pregrasp_distance * (X_place_map[:3, :3] @ approach_W))
             poses["retreat"][2, 3] = max(poses["retreat"][2, 3], poses["preplace"][2, 3] - 0.1)
-            plan = self._plan_keyframes(poses, q_start, t_start, self._base_yaw(X_place_map))
+            plan = self._plan_keyframes(poses, q_start, t_start, base_yaw)
             if plan.success:  # the first feasible version is taken (keeps planning fast)
                 plan.n_ik_solves = self.n_ik - n_ik0
                 return plan

@@ -66,6 +66,28 @@ class Proposal:
         return self.t_cloud_s + self.t_detector_s + self.t_search_s
 
 
+def rect_closing_axis_W(rect, view: BinView, u: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+    """The world horizontal direction of a predicted rectangle's closing edge ``(cx, cy,
+    theta, w, h)``: its two jaw ends lifted at the median depth of the region's pixels
+    ``(u, v)``; None without a rectangle or valid depth."""
+    from fvitgrasp.geometry.camera import backproject, transform_points
+
+    if rect is None or len(u) == 0:
+        return None
+    z = np.asarray(view.depth)[np.asarray(v, int), np.asarray(u, int)]
+    z = z[np.isfinite(z) & (z > 0)]
+    if len(z) == 0:
+        return None
+    cx, cy, theta, w = (float(a) for a in rect[:4])
+    d = 0.5 * max(w, 10.0) * np.array([np.cos(theta), np.sin(theta)])
+    ends = backproject(np.array([cx - d[0], cx + d[0]]), np.array([cy - d[1], cy + d[1]]),
+                       np.full(2, float(np.median(z))), view.intrinsics)
+    a = np.diff(transform_points(view.X_WC, ends), axis=0)[0]
+    a[2] = 0.0
+    n = np.linalg.norm(a)
+    return a / n if n > 1e-9 else None
+
+
 class GraspProposer(Protocol):
     """``propose(view, scenario, rng, checker) -> Proposal``; ``name`` labels the records."""
 
@@ -75,12 +97,13 @@ class GraspProposer(Protocol):
 
 
 def _whole_bin(view: BinView, scenario, rng, checker, cloud: CloudSettings, search) -> Proposal:
-    from fvitgrasp.sim.grasping import search_grasps
+    from fvitgrasp.sim.grasping import narrow_axis, search_grasps
 
     t0 = time.perf_counter()
     p_W, n_W, n_raw = view_cloud(view, cloud)
     t1 = time.perf_counter()
-    found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=search)
+    found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=search,
+                          closing_axis_W=narrow_axis(p_W))
     t2 = time.perf_counter()
     n_pixels = int(np.isfinite(view.depth).sum())
     return Proposal(found, p_W, n_W, t1 - t0, 0.0, t2 - t1, n_pixels)
@@ -144,7 +167,8 @@ class HybridProposer:
         elif len(p_W) < self.settings.min_points:
             reason = f"the detected region holds {len(p_W)} cloud points (< {self.settings.min_points})"
         else:
-            found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search)
+            found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search,
+                                  closing_axis_W=rect_closing_axis_W(info["rect"], view, u, v))
             t2 = time.perf_counter()
             proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
                                 widen=functools.partial(self._widen, info=info))
