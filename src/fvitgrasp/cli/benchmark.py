@@ -66,6 +66,9 @@ def register(subparsers) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    from fvitgrasp.cli.paths import check_output
+
+    check_output(args.out, "file")
     import torch
 
     from fvitgrasp.benchmark.run import BenchmarkSpec, environment, format_table, run_benchmark, write_rows

@@ -84,6 +84,9 @@ def _open(root: str):
 
 
 def _show(args: argparse.Namespace) -> int:
+    from fvitgrasp.cli.paths import check_output
+
+    check_output(args.out, "file")
     from PIL import Image
 
     from fvitgrasp.atomic import atomic_output

@@ -60,6 +60,9 @@ def register(subparsers) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    from fvitgrasp.cli.paths import check_output
+
+    check_output(args.out, "file")
     from fvitgrasp.devices import check_device
     from fvitgrasp.evaluation.evaluate import evaluate, write_report
 

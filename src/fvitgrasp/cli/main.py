@@ -69,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     except (UserError, FileNotFoundError, ValueError) as exc:
         print(f"fvitgrasp {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # a disk full, a permission lost mid-run: the path and the cause
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"fvitgrasp {args.command}: error:{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"fvitgrasp {args.command}: interrupted", file=sys.stderr)
         return 130

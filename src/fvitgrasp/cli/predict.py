@@ -26,6 +26,9 @@ def register(subparsers) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    from fvitgrasp.cli.paths import check_output
+
+    check_output(args.out, "file")
     import json
     import math
     from pathlib import Path

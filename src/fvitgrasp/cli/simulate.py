@@ -136,6 +136,10 @@ def _load_done(path: Path) -> list[dict]:
 
 
 def handle(args) -> int:
+    from fvitgrasp.cli.paths import check_output
+
+    check_output(args.out, "dir")
+    check_output(getattr(args, "generate_dataset", None), "dir", "--generate-dataset")
     import os
 
     from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object

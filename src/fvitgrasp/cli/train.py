@@ -184,6 +184,9 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
 
 
 def handle(args: argparse.Namespace) -> int:
+    from fvitgrasp.cli.paths import check_output
+
+    check_output(args.out, "dir")
     from pathlib import Path
 
     from fvitgrasp.devices import check_accelerator
