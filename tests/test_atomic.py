@@ -37,3 +37,28 @@ def test_write_bytes_atomic_writes_text_and_bytes_readable_by_all(tmp_path):
     assert blob_path.read_bytes() == b"\x00\x01"
     assert (blob_path.stat().st_mode & 0o777) == 0o644  # mkstemp alone would leave 0600
     assert not [p for p in tmp_path.rglob(".*") if p.is_file()]  # no temporary left behind
+
+
+def test_an_output_folder_takes_one_run_at_a_time(tmp_path):
+    from fvitgrasp.atomic import FolderBusy, lock_folder
+
+    first = lock_folder(tmp_path / "out", "simulate")
+    with pytest.raises(FolderBusy, match=r"out is in use by fvitgrasp simulate \(pid \d+\)"):
+        lock_folder(tmp_path / "out", "compare")
+    other = lock_folder(tmp_path / "out", "simulate --generate-dataset", ".other.lock")  # another name: free
+    first.close()  # the run ends (or is killed): the folder is free again, no stale lock
+    lock_folder(tmp_path / "out", "compare").close()
+    other.close()
+
+
+def test_a_second_simulate_into_a_busy_folder_is_refused_in_one_line(tmp_path, capsys):
+    from fvitgrasp.atomic import lock_folder
+    from fvitgrasp.cli.main import main
+
+    held = lock_folder(tmp_path / "sim", "simulate")
+    try:
+        assert main(["simulate", "--trials", "2", "--out", str(tmp_path / "sim")]) == 1
+    finally:
+        held.close()
+    err = capsys.readouterr().err
+    assert "is in use by fvitgrasp simulate (pid" in err and err.count("\n") == 1

@@ -69,3 +69,38 @@ def write_figure_atomic(path: str | Path, fig: Any, **savefig_kwargs: Any) -> Pa
     buf = io.BytesIO()
     fig.savefig(buf, format="png", **{"dpi": 110, **savefig_kwargs})
     return write_bytes_atomic(path, buf.getvalue())
+
+
+class FolderBusy(RuntimeError):
+    """Another process holds the output folder's lock."""
+
+
+LOCK_NAME = ".fvitgrasp.lock"
+
+
+def lock_folder(folder: str | Path, what: str = "run", name: str = LOCK_NAME):
+    """Take the exclusive lock of an output folder (``folder/name``, created) or raise
+    :class:`FolderBusy` naming the process that holds it.
+
+    Two runs into one folder would each rewrite its records from what they loaded, the last
+    writer winning. Keep the returned file open for as long as the folder is written; the
+    lock ends when it is closed or the process ends, however it ends (``flock``), so a
+    killed run never leaves a stale lock behind."""
+    import fcntl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    handle = open(folder / name, "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise FolderBusy(f"{folder} is in use by {holder}; wait for it to finish or choose another "
+                         "output folder") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"fvitgrasp {what} (pid {os.getpid()})\n")
+    handle.flush()
+    return handle

@@ -55,6 +55,21 @@ def test_corrupt_episodes_file_is_reported(drake_models, tmp_path, capsys):
     assert "episodes.json: not valid JSON" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("record, message", [
+    ({"object": "004_sugar_box", "method": "geometric", "success": True}, "record [0] has no 'seed'"),
+    ({"object": "004_sugar_box", "seed": "3", "method": "geometric", "success": True},
+     "record [0] 'seed' must be int, found '3'"),
+    ([1, 2], "record [0] is a list, not an episode record"),
+])
+def test_hand_edited_episode_records_are_named(drake_models, tmp_path, capsys, record, message):
+    from fvitgrasp.cli.main import main
+
+    (tmp_path / "episodes.json").write_text(json.dumps([record]))
+    assert main(["simulate", "--trials", "1", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert f"episodes.json: {message}" in err and err.count("\n") == 1
+
+
 def test_trial_plan_starts_at_the_given_seed():
     from fvitgrasp.cli.simulate import trial_plan
 

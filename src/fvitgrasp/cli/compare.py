@@ -88,8 +88,10 @@ def handle(args: argparse.Namespace) -> int:
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
 
+    from fvitgrasp.atomic import lock_folder
+
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    lock = lock_folder(out, "compare")  # noqa: F841 -- held until this function returns
     episodes_path = out / "episodes.json"
     for proposer in proposers.values():
         check_settings(out, run_settings(args, proposer), episodes_path)

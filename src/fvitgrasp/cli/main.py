@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from fvitgrasp.atomic import FolderBusy
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (UserError, FileNotFoundError, ValueError) as exc:
+    except (UserError, FileNotFoundError, ValueError, FolderBusy) as exc:
         print(f"fvitgrasp {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # a disk full, a permission lost mid-run: the path and the cause

@@ -132,6 +132,15 @@ def _load_done(path: Path) -> list[dict]:
         raise ValueError(f"{path}: not valid JSON ({exc}); move it away to start afresh") from None
     if not isinstance(data, list):
         raise ValueError(f"{path}: expected a list of episode records, found {type(data).__name__}")
+    for i, rec in enumerate(data):
+        if not isinstance(rec, dict):
+            raise ValueError(f"{path}: record [{i}] is a {type(rec).__name__}, not an episode record")
+        for key, kind in (("object", str), ("seed", int), ("method", str), ("success", bool)):
+            if key not in rec:
+                raise ValueError(f"{path}: record [{i}] has no {key!r}; move the file away to start afresh")
+            if not isinstance(rec[key], kind) or (kind is int and isinstance(rec[key], bool)):
+                raise ValueError(f"{path}: record [{i}] {key!r} must be {kind.__name__}, "
+                                 f"found {rec[key]!r}")
     return data
 
 
@@ -164,8 +173,10 @@ def handle(args) -> int:
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
 
+    from fvitgrasp.atomic import lock_folder
+
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    lock = lock_folder(out, "simulate")  # noqa: F841 -- held until this function returns
     episodes_path, summary_path = out / "episodes.json", out / "summary.json"
     check_settings(out, run_settings(args, proposer), episodes_path)
 
@@ -295,6 +306,11 @@ def _generate(args, objects) -> int:
                              drop=args.drop or "whole-bin", max_positives=args.max_positives,
                              n_negatives=args.n_negatives, camera_jitter=args.camera_jitter,
                              n_looks=args.n_looks, base_scenario=base)
+    from fvitgrasp.atomic import lock_folder
+
+    # shards of one set may run at once (each has its own manifest); the same shard twice may not
+    lock = lock_folder(args.generate_dataset, "simulate --generate-dataset",  # noqa: F841
+                       f".fvitgrasp-{manifest_name(shard)}.lock")
     manifest = generate_dataset(args.generate_dataset, args.n_scenes, config, first_scene=args.first_scene,
                                 workers=args.workers, shard=shard)
     stems = [f"pcd{i:04d}" for i in range(args.first_scene, args.first_scene + args.n_scenes)]

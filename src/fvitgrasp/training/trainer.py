@@ -196,7 +196,10 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     )
     from fvitgrasp.training.module import GraspLitModule
 
+    from fvitgrasp.atomic import lock_folder
+
     out_dir = config.out_dir
+    lock = lock_folder(out_dir, "train")  # noqa: F841 -- held while this run trains
     resume_path = find_resume_checkpoint(out_dir, config.resume)
     if config.resume == "auto" and resume_path is None:
         print(f"fvitgrasp train: nothing to resume in {out_dir / 'lightning'}; starting fresh")
