@@ -61,3 +61,30 @@ def test_an_os_error_during_the_work_is_one_line_with_the_path(monkeypatch, caps
     assert main(["benchmark", "--quick"]) == 1
     err = capsys.readouterr().err
     assert err == "fvitgrasp benchmark: error: /data/run/last.ckpt: No space left on device\n"
+
+
+class _BadScenes:
+    """A dataset whose second item cannot be read, as a truncated image would be."""
+
+    def __len__(self):
+        return 2
+
+    def __getitem__(self, i):
+        from fvitgrasp.data.cornell import CornellFormatError
+
+        if i == 1:
+            raise CornellFormatError("/data/pcd0102r.png: cannot read image (image file is truncated)")
+        return i
+
+
+def test_a_dataloader_workers_error_is_reported_as_its_file_and_cause():
+    import torch
+
+    from fvitgrasp.cli.main import one_line
+
+    loader = torch.utils.data.DataLoader(_BadScenes(), batch_size=1, num_workers=1)
+    with pytest.raises(ValueError) as info:
+        list(loader)
+    assert "Original Traceback" in str(info.value)  # what torch gives
+    assert one_line(info.value) == "/data/pcd0102r.png: cannot read image (image file is truncated)"
+    assert one_line(ValueError("plain: message")) == "plain: message"

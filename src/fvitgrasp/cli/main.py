@@ -58,6 +58,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc``; for an error re-raised from a DataLoader worker (whose message
+    embeds the worker's traceback) only the original error's last line: file and cause."""
+    text = str(exc)
+    marker = "Original Traceback (most recent call last):"
+    if marker in text:
+        last = [line for line in text.split(marker, 1)[1].splitlines() if line.strip()][-1]
+        head, sep, rest = last.partition(": ")
+        text = rest if sep and " " not in head else last
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     from fvitgrasp.atomic import FolderBusy
 
@@ -69,11 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (UserError, FileNotFoundError, ValueError, FolderBusy) as exc:
-        print(f"fvitgrasp {args.command}: error: {exc}", file=sys.stderr)
+        print(f"fvitgrasp {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 1
     except OSError as exc:  # a disk full, a permission lost mid-run: the path and the cause
-        where = f" {exc.filename}" if exc.filename else ""
-        print(f"fvitgrasp {args.command}: error:{where}: {exc.strerror or exc}", file=sys.stderr)
+        where = f" {exc.filename}:" if exc.filename else ""
+        print(f"fvitgrasp {args.command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"fvitgrasp {args.command}: interrupted", file=sys.stderr)
