@@ -50,6 +50,46 @@ def test_incomplete_models_folder_names_the_missing_file(tmp_path, drake_models_
     assert DRAKE_MODELS_ENV in str(err.value)
 
 
+def test_a_missing_mesh_is_named_with_the_model_that_needs_it(tmp_path, drake_models_dir):
+    from fvitgrasp.sim.models import _gltf_files, _package_references
+
+    mesh = "ycb/meshes/006_mustard_bottle_textured.gltf"
+    for rel in required_files():
+        wanted = [rel] + (_package_references(drake_models_dir / rel) if rel.endswith(".sdf") else [])
+        wanted += [str(p.relative_to(drake_models_dir)) for w in wanted if w.endswith(".gltf") and w != mesh
+                   for p in _gltf_files(drake_models_dir / w)]
+        for f in wanted:
+            if f != mesh and not (tmp_path / f).exists():
+                (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+                (tmp_path / f).symlink_to(drake_models_dir / f)
+    with pytest.raises(FileNotFoundError) as err:
+        check_models_folder(tmp_path)
+    msg = str(err.value)
+    assert DRAKE_MODELS_ENV in msg and "006_mustard_bottle.sdf refers to" in msg and mesh in msg
+    check_models_folder(tmp_path, "004_sugar_box")  # the sugar box does not need it
+
+
+def test_offline_without_a_models_folder_is_one_line_saying_what_to_set(monkeypatch):
+    import fvitgrasp.sim.models as models
+
+    class OfflineMap:
+        def Contains(self, name):
+            return True
+
+        def GetPath(self, name):
+            raise RuntimeError("PackageMap: when downloading 'drake_models', the downloader experienced an "
+                               "error: All downloads failed:\n\nCandidate https://x failed:\n"
+                               "<urlopen error [Errno -2] Name or service not known>\n" * 3)
+
+    monkeypatch.delenv(DRAKE_MODELS_ENV, raising=False)
+    monkeypatch.setattr(models, "_DOWNLOADED", set())
+    with pytest.raises(FileNotFoundError) as err:
+        models.configure_package_map(OfflineMap())
+    msg = str(err.value)
+    assert "\n" not in msg and f"set {DRAKE_MODELS_ENV}=" in msg and "--models DIR" in msg
+    assert "urlopen error [Errno -2] Name or service not known" in msg
+
+
 def test_complete_models_folder_passes(drake_models_dir):
     assert check_models_folder(drake_models_dir) == drake_models_dir
 

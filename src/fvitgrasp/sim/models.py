@@ -105,8 +105,8 @@ def check_models_folder(folder: str | os.PathLike, object_name: str | None = Non
     """Check that ``folder`` holds every model file the station loads.
 
     Raises ``FileNotFoundError`` naming the first file that is missing (and the environment
-    variable that pointed there), so a wrong or incomplete copy is obvious. Mesh files
-    referenced *inside* the SDFs are checked by Drake itself when parsing.
+    variable that pointed there), so a wrong or incomplete copy is obvious: the model files
+    themselves, then every ``package://drake_models/...`` file (meshes) they refer to.
     """
     root = Path(folder).expanduser()
     if not root.is_dir():
@@ -119,7 +119,71 @@ def check_models_folder(folder: str | os.PathLike, object_name: str | None = Non
             raise FileNotFoundError(
                 f"{DRAKE_MODELS_ENV}={folder!s} is incomplete: model file not found: {path}"
             )
+    for rel in required_files(object_name):
+        if not rel.endswith((".sdf", ".urdf")):
+            continue
+        for ref in _package_references(root / rel):
+            if not (root / ref).is_file():
+                raise FileNotFoundError(
+                    f"{DRAKE_MODELS_ENV}={folder!s} is incomplete: {root / rel} refers to "
+                    f"package://{PACKAGE}/{ref}, which is missing ({root / ref})")
+            if ref.endswith(".gltf"):
+                for part in _gltf_files(root / ref):
+                    if not part.is_file():
+                        raise FileNotFoundError(
+                            f"{DRAKE_MODELS_ENV}={folder!s} is incomplete: {root / ref} refers to "
+                            f"{part.name}, which is missing ({part})")
     return root
+
+
+def _gltf_files(gltf: Path) -> list[Path]:
+    """The buffer and image files a glTF file names by relative URI."""
+    import json
+
+    try:
+        data = json.loads(gltf.read_text())
+    except (OSError, ValueError):
+        return []  # Drake reports an unreadable mesh itself
+    uris = [item.get("uri", "") for key in ("buffers", "images") for item in data.get(key, [])]
+    return [gltf.parent / u for u in uris if u and not u.startswith("data:")]
+
+
+def _package_references(model_file: Path) -> list[str]:
+    """Files (relative to the package) that ``model_file`` names by ``package://drake_models/``."""
+    import re
+
+    text = model_file.read_text(errors="replace")
+    return sorted(set(re.findall(rf"package://{PACKAGE}/([^<>\"'\s]+)", text)))
+
+
+_DOWNLOADED: set[str] = set()
+_CHECKED: set[tuple[str, str | None]] = set()
+
+
+def _check_download(package_map) -> None:
+    """Fetch the remote ``drake_models`` package now (Drake caches it) so that a machine
+    without internet gets one line saying what to set, not a page of download errors from
+    deep inside the first parse."""
+    if PACKAGE in _DOWNLOADED or not package_map.Contains(PACKAGE):
+        return
+    import logging
+
+    log = logging.getLogger("drake")
+    level = log.level
+    log.setLevel(logging.WARNING)  # "Downloading ..." is noise when it fails
+    try:
+        _DOWNLOADED.add(package_map.GetPath(PACKAGE))
+    except RuntimeError as exc:
+        lines = [line.strip(" <>") for line in str(exc).splitlines()]
+        first = next((line for line in lines if "urlopen" in line), "") or next(
+            (line for line in lines if "error" in line.lower()), "")
+        raise FileNotFoundError(
+            f"Drake's model package {PACKAGE} could not be downloaded{f' ({first})' if first else ''}; "
+            f"on a machine without internet set {DRAKE_MODELS_ENV}=/path/to/{PACKAGE} (a local copy) "
+            "or pass --models DIR") from None
+    finally:
+        log.setLevel(level)
+    _DOWNLOADED.add(PACKAGE)
 
 
 def local_models_folder() -> Path | None:
@@ -137,8 +201,13 @@ def configure_package_map(package_map, object_name: str | None = None):
     """
     folder = local_models_folder()
     if folder is None:
+        _check_download(package_map)
         return package_map
-    root = check_models_folder(folder, object_name)
+    key = (str(folder), object_name)
+    if key not in _CHECKED:  # once per process and folder: a few ms of file checks
+        check_models_folder(folder, object_name)
+        _CHECKED.add(key)
+    root = Path(folder).expanduser()
     if package_map.Contains(PACKAGE):
         package_map.Remove(PACKAGE)
     package_map.Add(PACKAGE, str(root.resolve()))
