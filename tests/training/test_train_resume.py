@@ -74,6 +74,25 @@ def test_resume_path_must_exist(cornell_sample_dir, tmp_path):
         train(_config(cornell_sample_dir, tmp_path, resume=str(tmp_path / "nope.ckpt")))
 
 
+def test_resume_from_a_file_that_is_no_training_checkpoint_is_refused(cornell_sample_dir, tmp_path):
+    import torch
+
+    for name, write in (("notes.txt", lambda p: p.write_text("hello")),
+                        ("weights.ckpt", lambda p: torch.save({"weight": torch.zeros(2)}, p))):
+        path = tmp_path / name
+        write(path)
+        with pytest.raises(ValueError, match=f"--resume {path} is not a training checkpoint"):
+            train(_config(cornell_sample_dir, tmp_path / "run", resume=str(path)))
+
+
+def test_resume_from_another_runs_checkpoint_of_another_model_is_refused(cornell_sample_dir, tmp_path):
+    first = train(_config(cornell_sample_dir, tmp_path / "a", max_steps=2))
+    ckpt = tmp_path / "a" / "lightning" / "last.ckpt"
+    assert ckpt.is_file(), first
+    with pytest.raises(ValueError, match=r"holds another model .* resume with the --model, --head and --img-size"):
+        train(_config(cornell_sample_dir, tmp_path / "b", max_steps=4, head="polygon", resume=str(ckpt)))
+
+
 def test_resume_auto_without_state_starts_fresh(tmp_path):
     assert find_resume_checkpoint(tmp_path, "auto") is None
     assert find_resume_checkpoint(tmp_path, None) is None

@@ -110,6 +110,9 @@ def find_resume_checkpoint(out_dir: Path, resume: str | None) -> Path | None:
         path = Path(resume)
         if not path.is_file():
             raise FileNotFoundError(f"--resume checkpoint {path} does not exist")
+        if _checkpoint_step(path) is None:
+            raise ValueError(f"--resume {path} is not a training checkpoint (a Lightning .ckpt from "
+                             "OUT/lightning); an exported .safetensors model cannot resume a run")
         return path
     candidates = [p for p in (out_dir / "lightning" / "last.ckpt",
                               out_dir / "lightning" / "on_exception.ckpt") if p.is_file()]
@@ -128,9 +131,30 @@ def _checkpoint_step(path: Path) -> int | None:
     import torch
 
     try:
-        return int(torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("global_step", 0))
+        ckpt = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
     except Exception:  # truncated or foreign files: torch raises several types
         return None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        return None
+    return int(ckpt.get("global_step", 0))
+
+
+def check_checkpoint_fits(module, path: Path) -> None:
+    """Refuse a resume checkpoint whose weights do not fit ``module`` (another --model,
+    --head or --img-size), naming how many tensors differ and the first of them."""
+    import torch
+
+    saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)["state_dict"]
+    mine = module.state_dict()
+    missing = [k for k in mine if k not in saved]
+    unexpected = [k for k in saved if k not in mine]
+    shapes = [k for k in mine if k in saved and tuple(saved[k].shape) != tuple(mine[k].shape)]
+    if missing or unexpected or shapes:
+        first = (f"{shapes[0]}: {tuple(saved[shapes[0]].shape)} there, {tuple(mine[shapes[0]].shape)} now"
+                 if shapes else (missing or unexpected)[0])
+        raise ValueError(f"--resume {path} holds another model ({len(missing)} tensors missing, "
+                         f"{len(unexpected)} unexpected, {len(shapes)} of another shape; first: {first}); "
+                         "resume with the --model, --head and --img-size it was trained with")
 
 
 # settings a resumed run must share with the run it continues (they decide its data and model)
@@ -247,6 +271,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     )
     if resume_path is None:
         init_output_bias(module.model, cornell, fit_idx, geometry, config.head)
+    else:
+        check_checkpoint_fits(module, resume_path)
     metadata = {
         "fvitgrasp_version": __version__,
         "model_name": config.model,
