@@ -59,6 +59,17 @@ def test_header_config_not_matching_weights(tmp_path, rewrite_checkpoint_record)
         load_checkpoint(path)
 
 
+@pytest.mark.parametrize("key, value, wanted", [
+    ("img_size", "256", "a list of integers"), ("embed_dim", 96.5, "an integer"),
+    ("head_type", 3, "a string"), ("alpha", "0.9", "a number"), ("depths", [2, "2", 6, 2], "a list of integers"),
+])
+def test_a_config_value_of_the_wrong_type_is_named(tmp_path, rewrite_checkpoint_record, key, value, wanted):
+    path = save_checkpoint(tmp_path / "a.safetensors", create_model("fvit_grasp_tiny"), {})
+    rewrite_checkpoint_record(path, lambda r: r["model_config"].update({key: value}))
+    with pytest.raises(ValueError, match=rf"a.safetensors: bad 'model_config': ModelConfig: '{key}' must be {wanted}"):
+        load_checkpoint(path)
+
+
 def test_edited_json_copy_does_not_change_the_checkpoint(tmp_path):
     path = save_checkpoint(tmp_path / "a.safetensors", create_model("fvit_grasp_tiny"), {"k": 1})
     sidecar = checkpoint_paths(path)[1]

@@ -115,6 +115,26 @@ class ModelConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"ModelConfig: unknown keys {unknown}; known keys are {sorted(known)}")
+        for f in fields(cls):  # a hand-edited file: name the key, the type wanted and the value found
+            if f.name not in data or f.default is dataclasses.MISSING:
+                continue
+            value, default = data[f.name], f.default
+            if isinstance(default, tuple):
+                ok = isinstance(value, (list, tuple, int)) and not isinstance(value, bool) and all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in (value if isinstance(value, (list, tuple)) else [value]))
+                wanted = "a list of integers"
+            elif isinstance(default, bool):
+                ok, wanted = isinstance(value, bool), "true or false"
+            elif isinstance(default, float):
+                ok, wanted = isinstance(value, (int, float)) and not isinstance(value, bool), "a number"
+            elif isinstance(default, int):
+                ok, wanted = isinstance(value, int) and not isinstance(value, bool), "an integer"
+            elif isinstance(default, str):
+                ok, wanted = isinstance(value, str), "a string"
+            else:
+                continue
+            if not ok:
+                raise ValueError(f"ModelConfig: {f.name!r} must be {wanted}, found {value!r}")
         return cls(**data)
 
 
