@@ -41,7 +41,7 @@ class GraspSearchSettings:
     max_roll_deg: float = 60.0
     max_grasps: int = 100
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
-    clearance: float = 0.003           # Drake-side minimum distance gripper <-> bins (m)
+    clearance: float = 0.006           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # cloud extent between the fingers (m), see search_grasps
     top_down_weight: float = 0.5
     com_weight: float = 0.5            # ranking penalty per cm of lever arm to the cloud centroid

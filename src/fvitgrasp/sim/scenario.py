@@ -175,7 +175,7 @@ class GripperSettings:
 
     name: str = "wsg_50"
     open_width: float = 0.11
-    force_limit: float = 80.0
+    force_limit: float = 40.0
     pregrasp_distance: float = 0.10
     grip_command: float = -0.4
 
