@@ -59,6 +59,9 @@ def handle(args: argparse.Namespace) -> int:
     from fvitgrasp.cli.paths import check_output
 
     check_output(args.out, "dir")
+    from fvitgrasp.sim.episode import limit_blas_threads
+
+    limit_blas_threads()  # see its docstring: BLAS threads slowed the detector 2-4x
     import os
 
     from tqdm import tqdm

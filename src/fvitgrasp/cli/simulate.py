@@ -149,6 +149,9 @@ def handle(args) -> int:
 
     check_output(args.out, "dir")
     check_output(getattr(args, "generate_dataset", None), "dir", "--generate-dataset")
+    from fvitgrasp.sim.episode import limit_blas_threads
+
+    limit_blas_threads()  # see its docstring: BLAS threads slowed the detector 2-4x
     import os
 
     from fvitgrasp.sim.models import DRAKE_MODELS_ENV, check_models_folder, get_object

@@ -156,6 +156,24 @@ def object_in_bin(scenario: Scenario, bin_name: str, X_WO: np.ndarray, margin: f
                 and spec.floor_height < p_B[2] < spec.floor_height + 2 * hz)
 
 
+_BLAS_LIMITED = []
+
+
+def limit_blas_threads() -> None:
+    """Keep numpy's BLAS to one thread in a process that runs episodes (once per process).
+
+    The episode's numpy work is small (normals, a few matrix products), and OpenBLAS's idle
+    threads keep spinning after it: on this project's 2-core machine they made the
+    detector's next inference 2-4x slower (60-130 ms instead of ~30 ms after a second of
+    numpy work, measured with torch's own threads). One BLAS thread costs the numpy side
+    nothing measurable here."""
+    if _BLAS_LIMITED:
+        return
+    from threadpoolctl import threadpool_limits
+
+    _BLAS_LIMITED.append(threadpool_limits(1, user_api="blas"))
+
+
 def _quiet_drake() -> None:
     logging.getLogger("drake").setLevel(logging.ERROR)
 

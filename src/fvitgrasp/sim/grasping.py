@@ -35,6 +35,10 @@ class GraspSearchSettings:
     n_seeds: int = 120
     n_top_seeds: int = 24              # extra seeds on upward faces: straight-down approaches
                                        # at yaws from the preferred closing axis (see below)
+    seeds_per_point: float | None = 0.12  # the stopping rule: seeds scale with the searched
+                                       # cloud (0.12 per point, at least min_seeds, at most
+                                       # n_seeds / n_top_seeds); None: always the maxima
+    min_seeds: int = 30
     n_rotations: int = 5
     depths: tuple = (0.0, 0.012, 0.025, 0.04)
     seed_max_normal_z: float = 0.9     # seed only where |n_z| < this (see search_grasps)
@@ -187,9 +191,10 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     if mask.sum() < 10:  # nothing but flat faces seen: fall back to the given mask / all points
         mask = seed_mask
     obstacles = np.concatenate([bin_obstacle_boxes(b) for b in scenario.bins])
+    n_seeds, n_top_seeds = seed_counts(len(p_W), s)
     common = dict(n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles, max_grasps=s.max_grasps,
                   approach_distance=scenario.gripper.pregrasp_distance, top_down_weight=s.top_down_weight)
-    grasps = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=s.n_seeds,
+    grasps = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_seeds,
                                      max_roll=np.deg2rad(s.max_roll_deg), seed_mask=mask, **common)
     # Upward faces give straight-down approaches with a horizontal closing axis; the first
     # of their yaws is the preferred axis, so a box or a lying bottle can be taken across
@@ -197,9 +202,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     top = np.asarray(n_W)[:, 2] >= s.seed_max_normal_z
     if seed_mask is not None:
         top &= np.asarray(seed_mask, dtype=bool)
-    if s.n_top_seeds > 0 and top.sum() >= 3:
+    if n_top_seeds > 0 and top.sum() >= 3:
         yaw = None if closing_axis_W is None else float(np.arctan2(closing_axis_W[1], closing_axis_W[0]))
-        down = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=s.n_top_seeds, seed_mask=top,
+        down = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_top_seeds, seed_mask=top,
                                        top_face_yaw=yaw, **common)
         grasps = _merge(grasps, down, s.max_grasps)
     K = len(grasps)
@@ -251,6 +256,16 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
                   f"hold only one visible face "
                   f"({grasps.summary()})")
     return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
+
+
+def seed_counts(n_points: int, s: GraspSearchSettings) -> tuple[int, int]:
+    """(side seeds, upward-face seeds) for a cloud of ``n_points``: the same density of seeds
+    on any cloud, so a search over a detected region (a part of the object) draws fewer than
+    one over the whole bin, capped at the settings' maxima."""
+    if s.seeds_per_point is None:
+        return s.n_seeds, s.n_top_seeds
+    n = int(np.clip(round(s.seeds_per_point * n_points), min(s.min_seeds, s.n_seeds), s.n_seeds))
+    return n, int(round(s.n_top_seeds * n / s.n_seeds)) if s.n_seeds else 0
 
 
 def grip_depth(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:

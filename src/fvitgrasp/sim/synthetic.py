@@ -59,6 +59,7 @@ from fvitgrasp.atomic import atomic_output, write_json_atomic
 from fvitgrasp.geometry.camera import invert_pose, project, transform_points
 from fvitgrasp.geometry.graspability import assess_graspability
 from fvitgrasp.geometry.gripper import WSG_50, GripperSpec
+from fvitgrasp.sim.grasping import GraspSearchSettings
 from fvitgrasp.sim.scenario import Scenario
 
 __all__ = ["SyntheticConfig", "jaw_corners_W", "grasp_rect_corners", "generate_dataset", "render_scene"]
@@ -168,6 +169,14 @@ class SceneLabels:
     mask: np.ndarray | None = None  # (H, W) bool, the object's pixels
 
 
+#: The grasp search the labels come from: every feasible candidate is checked, with the
+#: settings the shipped ``drake-bin`` data was generated with (fixed seed count, no
+#: upward-face seeds, 3 mm clearance, no depth or axis terms), so the documented commands
+#: remake that data draw for draw while the episodes' search moves on.
+LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
+                                   depth_weight=0.0, axis_weight=0.0)
+
+
 def jaw_corners_W(X_WG: np.ndarray, width: np.ndarray, gripper: GripperSpec = WSG_50,
                   jaw_margin: float = 0.01) -> np.ndarray:
     """World corners (K, 4, 3) of each grasp's jaw rectangle, in the Cornell order.
@@ -264,7 +273,7 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     in a fresh context each time.
     """
     from fvitgrasp.sim import perception
-    from fvitgrasp.sim.grasping import GraspSearchSettings, search_grasps
+    from fvitgrasp.sim.grasping import search_grasps
     from fvitgrasp.sim.station import build_scene_diagram, rigid_transform, settle_object
 
     X_WO = settle_object(scenario)
@@ -293,9 +302,7 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     if len(obs.p_W) < 30:
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
         return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
-    # labels are every feasible candidate, so the search checks them all
-    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker,
-                          settings=GraspSearchSettings(max_feasible=None))
+    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker, settings=LABEL_SEARCH)
     verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(),
                                   float(scenario.bins[0].X_WB()[2, 3] + scenario.bins[0].floor_height))
     # an episode ends such a scene as "ungraspable" before any detector looks at it
