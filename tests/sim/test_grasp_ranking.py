@@ -124,3 +124,22 @@ def test_narrow_axis_of_an_elongated_footprint_and_none_for_a_round_one():
     diagonal = _top_down([0, 0, 0.1], (long_W + a) / np.sqrt(2))
     np.testing.assert_allclose(axis_misalignment(np.stack([across, diagonal, along]), a),
                                [0.0, np.sqrt(0.5), 1.0], atol=1e-9)
+
+
+def test_seed_counts_follow_the_cloud_size_between_the_bounds():
+    from fvitgrasp.sim.grasping import GraspSearchSettings, seed_counts
+
+    s = GraspSearchSettings()
+    assert seed_counts(1000, s) == (120, 24)   # a whole bin's object: the maxima
+    assert seed_counts(5000, s) == (120, 24)
+    assert seed_counts(500, s) == (60, 12)     # a detected region: the same density
+    assert seed_counts(50, s) == (30, 6)       # never fewer than min_seeds
+    assert seed_counts(500, GraspSearchSettings(seeds_per_point=None)) == (120, 24)
+
+
+def test_synthetic_labels_keep_the_search_the_shipped_data_was_made_with():
+    from fvitgrasp.sim.synthetic import LABEL_SEARCH
+
+    assert LABEL_SEARCH.max_feasible is None and LABEL_SEARCH.seeds_per_point is None
+    assert (LABEL_SEARCH.n_seeds, LABEL_SEARCH.n_top_seeds, LABEL_SEARCH.clearance) == (120, 0, 0.003)
+    assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0
