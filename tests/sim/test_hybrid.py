@@ -146,6 +146,30 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
 
 
 @pytest.mark.sim
+def test_hybrid_closes_across_the_objects_narrow_side_and_else_along_the_rectangle(view, whole_cloud):
+    import dataclasses
+
+    from fvitgrasp.sim.proposers import rect_closing_axis_W
+
+    u, v = centre_pixel(view, whole_cloud)
+    rect = [u, v, 0.4, 40, 20]
+    uu, vv = np.meshgrid(np.arange(u - 5, u + 5), np.arange(v - 5, v + 5))
+    uu, vv = uu.ravel(), vv.ravel()
+    yaw = 0.3  # a box lying along this yaw: 16 x 6 cm footprint
+    g = np.stack(np.meshgrid(np.linspace(-0.08, 0.08, 17), np.linspace(-0.03, 0.03, 7)), -1).reshape(-1, 2)
+    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    box = np.column_stack([g @ R.T + [0.6, 0.0], np.full(len(g), 0.05)])
+    axis = HybridProposer.closing_axis(dataclasses.replace(view, object_points_W=box), rect, uu, vv)
+    np.testing.assert_allclose(np.abs(axis @ [-np.sin(yaw), np.cos(yaw), 0.0]), 1.0, atol=1e-6)  # across
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    can = np.column_stack([0.6 + 0.03 * np.cos(t), 0.03 * np.sin(t), np.full(60, 0.05)])
+    for pts in (can, None):  # round, or no points: the detector's angle
+        axis = HybridProposer.closing_axis(dataclasses.replace(view, object_points_W=pts), rect, uu, vv)
+        np.testing.assert_allclose(axis, rect_closing_axis_W(rect, view, uu, vv))
+        assert abs(axis[2]) == 0 and abs(np.linalg.norm(axis) - 1) < 1e-9
+
+
+@pytest.mark.sim
 @pytest.mark.parametrize("rect", ["beside", "none"])
 def test_empty_or_off_object_region_falls_back_to_the_whole_bin(view, whole_cloud, scenario, checker, rect):
     u, v = centre_pixel(view, whole_cloud)

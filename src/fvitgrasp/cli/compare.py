@@ -3,8 +3,9 @@
 Each of the N scenes (object ``i % n_objects``, drop seed ``--seed + i // n_objects``,
 whole-bin drops by default) is run by both methods, one after the other, the order
 alternating from scene to scene so that machine load affects both alike. Both methods use
-the same stopping rule: the antipodal search draws the same number of seeds (120 on side
-faces, 24 on upward faces) on its cloud, keeps the best 100 candidates, checks them against the bins best ranked first until
+the same stopping rule: the antipodal search draws seeds at one density on its cloud
+(0.12 per point, 30 to 120, a fifth as many again on upward faces: a detected region gets
+fewer than a whole bin), keeps the best 100 candidates, checks them against the bins best ranked first until
 8 pass, and the planner tries those best first, stopping at the first that plans. Each
 episode warms its station before the clock starts (a station that runs many picks has a
 warm renderer and running controllers): the cold first frame (``t_first_render_s``) and
@@ -128,7 +129,8 @@ def handle(args: argparse.Namespace) -> int:
     return 0
 
 
-STOPPING_RULE = ("both methods: 120 + 24 (upward faces) antipodal seeds on the searched cloud, the best 100 candidates ranked "
+STOPPING_RULE = ("both methods: antipodal seeds at one density on the searched cloud (0.12 per point, 30 to "
+                 "120, and a fifth as many on upward faces), the best 100 candidates ranked "
                  "and checked against the bins best first until 8 pass, the planner tries those best first "
                  "and stops at the first that plans; renderer warmed and the station's first 0.2 s "
                  "simulated before the clock starts")

@@ -215,6 +215,7 @@ class _Episode:
         view = perception.look(self.station, self.ctx, bin_name)
         t1 = time.perf_counter()
         points = perception.object_points(view)
+        view.object_points_W = points
         t2 = time.perf_counter()
         self.rec.t_render_s += t1 - t0
         self.rec.t_perception_s += t2 - t0

@@ -155,7 +155,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
                   rng: np.random.Generator, checker: GripperCollisionChecker,
                   settings: GraspSearchSettings | None = None, gripper: GripperSpec = WSG_50,
                   seed_mask: np.ndarray | None = None,
-                  closing_axis_W: np.ndarray | None = None) -> GraspSearchResult:
+                  closing_axis_W: np.ndarray | None = None,
+                  object_centre_W: np.ndarray | None = None) -> GraspSearchResult:
     """Antipodal candidates on the cloud of ``bin_name``, checked against the bins by Drake.
 
     ``seed_mask`` (N,) restricts where grasps are seeded (the hybrid method's predicted
@@ -164,6 +165,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     side (:func:`narrow_axis`) or the detector's predicted rectangle; candidates pay
     ``axis_weight`` times the sine of their horizontal angle to it. A box or bottle squeezed
     across a diagonal has its far corners under the fingers, where one camera cannot see.
+    ``object_centre_W`` stands in for the centre of mass in the lever-arm term (default: the
+    cloud's centroid; a cloud that is only a part of the object, a detected region, needs the
+    whole object's).
 
     Choices made here, on top of the sampler:
 
@@ -217,7 +221,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # one-sided candidates are dropped: every object here is thicker than ``min_width``.
     # The extent is taken over the whole closing region (the fingers' full length), so a
     # top face seen between the fingers counts even when the pads reach below it.
-    rank_score = grasps.score - s.com_weight * lever_arm(grasps.X_WG, p_W, gripper) / 0.01 \
+    centre_W = p_W.mean(axis=0) if object_centre_W is None else np.asarray(object_centre_W, dtype=float)
+    arm = lever_arm(grasps.X_WG, centre_W[None], gripper)
+    rank_score = grasps.score - s.com_weight * arm / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
         - s.width_weight * np.maximum(0.0, s.width_margin - (gripper.pad_gap() - grasps.width)) / 0.01
     rank_score = rank_score - s.depth_weight * np.maximum(

@@ -113,6 +113,9 @@ class BinView:
     crop_lo_W: np.ndarray  # the bin's interior box (floor to rim), shrunk by the margins
     crop_hi_W: np.ndarray
     depth_range: tuple[float, float] = (0.0, np.inf)
+    # the sparse object points of :func:`object_points`, once the caller has them (every
+    # method's look computes them): the whole object's extent and centre, at no extra cost
+    object_points_W: np.ndarray | None = None
 
 
 def look(station, context, bin_name: str, settings: CloudSettings | None = None) -> BinView:

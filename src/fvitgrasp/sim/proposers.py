@@ -66,6 +66,10 @@ class Proposal:
         return self.t_cloud_s + self.t_detector_s + self.t_search_s
 
 
+def _centre(points_W: np.ndarray | None) -> np.ndarray | None:
+    return points_W.mean(axis=0) if points_W is not None and len(points_W) else None
+
+
 def rect_closing_axis_W(rect, view: BinView, u: np.ndarray, v: np.ndarray) -> np.ndarray | None:
     """The world horizontal direction of a predicted rectangle's closing edge ``(cx, cy,
     theta, w, h)``: its two jaw ends lifted at the median depth of the region's pixels
@@ -139,6 +143,19 @@ class HybridProposer:
         if not callable(getattr(self.predictor, "predict", None)):
             raise TypeError(f"predictor {type(self.predictor).__name__} has no predict(rgb) method")
 
+    @staticmethod
+    def closing_axis(view: BinView, rect, u: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """The detector says where, geometry how: across the narrow side of the whole
+        object's footprint (from the look's sparse points) when it is elongated, as the
+        geometric method does; else (a round footprint, or no points) the detected
+        rectangle's closing edge. Closing a few degrees off a box's faces, as a regressed
+        angle is, leaves one pad sphere touching per finger: a pivot the box swings about."""
+        from fvitgrasp.sim.grasping import narrow_axis
+
+        pts = view.object_points_W
+        axis = narrow_axis(pts) if pts is not None and len(pts) >= 3 else None
+        return axis if axis is not None else rect_closing_axis_W(rect, view, u, v)
+
     def region(self, view: BinView) -> tuple[np.ndarray, float, dict]:
         """The predicted rectangles grown to the region: corners (N, 4, 2), the detector's
         time (s) and what to record."""
@@ -168,7 +185,8 @@ class HybridProposer:
             reason = f"the detected region holds {len(p_W)} cloud points (< {self.settings.min_points})"
         else:
             found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search,
-                                  closing_axis_W=rect_closing_axis_W(info["rect"], view, u, v))
+                                  closing_axis_W=self.closing_axis(view, info["rect"], u, v),
+                                  object_centre_W=_centre(view.object_points_W))
             t2 = time.perf_counter()
             proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
                                 widen=functools.partial(self._widen, info=info))
