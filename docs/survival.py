@@ -54,17 +54,26 @@ def _run(argv, out, extra=(), timeout=900):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
-def _interrupt(argv, out, sig, at):
+def _start(argv, out, log: Path):
+    """Start a run with its output going to ``log`` (a pipe nobody reads could fill up and
+    stall it)."""
+    handle = open(log, "w")
     cmd = FVITGRASP + [a.format(out=out) for a in argv]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, text=True), handle
+
+
+def _interrupt(argv, out, sig, at):
+    log = out.parent / f"{out.name}.log"
+    proc, handle = _start(argv, out, log)
     try:
         proc.wait(timeout=at)
         finished_first = True
     except subprocess.TimeoutExpired:
         finished_first = False
         proc.send_signal(sig)
-    _, err = proc.communicate(timeout=300)
-    return proc.returncode, err, finished_first
+    proc.wait(timeout=300)
+    handle.close()
+    return proc.returncode, log.read_text(errors="replace"), finished_first
 
 
 def _tmp_files(out: Path) -> list[str]:
@@ -190,12 +199,14 @@ def measure(job: Job, work: Path, repeats: int, rng: random.Random) -> dict:
     outs = [both_out, both_out] if job.shared_out else [both_out / "a", both_out / "b"]
     for o in outs:
         o.mkdir(parents=True, exist_ok=True)
-    procs = [subprocess.Popen(FVITGRASP + [a.format(out=o) for a in job.argv], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for o in outs]
-    results = [p.communicate(timeout=900) for p in procs]
-    row["two_at_once"] = {"rcs": [p.returncode for p in procs],
-                          "refusal": next((e.strip().splitlines()[-1][:200] for (o, e), p in zip(results, procs)
-                                           if p.returncode != 0 and e.strip()), ""),
+    started = [_start(job.argv, o, both_out.parent / f"{both_out.name}_{i}.log") for i, o in enumerate(outs)]
+    for proc, handle in started:
+        proc.wait(timeout=900)
+        handle.close()
+    logs = [(both_out.parent / f"{both_out.name}_{i}.log").read_text(errors="replace") for i in range(len(outs))]
+    row["two_at_once"] = {"rcs": [p.returncode for p, _ in started],
+                          "refusal": next((log.strip().splitlines()[-1][:200] for log, (p, _) in zip(logs, started)
+                                           if p.returncode != 0 and log.strip()), ""),
                           "complete": all(job.done(o) is None for o in outs)}
     print(f"  {job.name}: rerun same rc {same.returncode}; other {row.get('rerun_other', {}).get('rc')}; "
           f"two at once rcs {row['two_at_once']['rcs']}", flush=True)
