@@ -143,7 +143,7 @@ def jobs(cornell: str, dataset: str) -> list[Job]:
                       "--split", "all", "--no-progress", "--out", "{out}"],
             ["train", "--dataset", cornell, "--model", "fvit_grasp_tiny", "--img-size", "64", "--max-steps", "150",
              "--batch-size", "4", "--split", "all", "--split-seed", "7", "--no-progress", "--resume", "--out", "{out}"],
-            _train_done(150), (7, 20), resume_flag=["--resume"]),
+            _train_done(150), (6, 12), resume_flag=["--resume"]),
         Job("simulate --trials", ["simulate", "--trials", "4", "--seed", "500", "--out", "{out}"],
             ["simulate", "--trials", "4", "--seed", "500", "--drop", "centre", "--out", "{out}"],
             _episodes_done(4), (6, 16)),
@@ -156,7 +156,7 @@ def jobs(cornell: str, dataset: str) -> list[Job]:
             ["compare", "--trials", "2", "--seed", "500", "--margin-px", "20", "--out", "{out}"],
             _episodes_done(4), (8, 16)),
         Job("evaluate", ["evaluate", "drake-bin", "--dataset", dataset, "--split", "all", "--out", "{out}/r.json"],
-            None, lambda out: _file_done(out / "r.json"), (1.5, 4), shared_out=False),
+            None, lambda out: _file_done(out / "r.json"), (1.5, 3), shared_out=False),
         Job("benchmark", ["benchmark", "--quick", "--out", "{out}/b.json"],
             None, lambda out: _file_done(out / "b.json"), (2, 5), shared_out=False),
     ]
