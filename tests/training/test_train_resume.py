@@ -157,9 +157,9 @@ def test_resume_takes_the_furthest_valid_state_not_the_newest(tmp_path):
 
     lightning_dir = tmp_path / "lightning"
     lightning_dir.mkdir()
-    torch.save({"global_step": 40}, lightning_dir / "last.ckpt")
+    torch.save({"global_step": 40, "state_dict": {}}, lightning_dir / "last.ckpt")
     time.sleep(0.01)
-    torch.save({"global_step": 0}, lightning_dir / "on_exception.ckpt")  # newer, but step 0
+    torch.save({"global_step": 0, "state_dict": {}}, lightning_dir / "on_exception.ckpt")  # newer, but step 0
     assert find_resume_checkpoint(tmp_path, "auto").name == "last.ckpt"
     (lightning_dir / "last.ckpt").write_bytes(b"truncated")
     assert find_resume_checkpoint(tmp_path, "auto").name == "on_exception.ckpt"
