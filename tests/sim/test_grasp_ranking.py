@@ -143,3 +143,17 @@ def test_synthetic_labels_keep_the_search_the_shipped_data_was_made_with():
     assert LABEL_SEARCH.max_feasible is None and LABEL_SEARCH.seeds_per_point is None
     assert (LABEL_SEARCH.n_seeds, LABEL_SEARCH.n_top_seeds, LABEL_SEARCH.clearance) == (120, 0, 0.003)
     assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0
+
+
+def test_a_re_pick_skips_grasps_like_the_one_that_failed():
+    from fvitgrasp.sim.episode import repeats_a_failure
+
+    failed = _top_down([0.5, 0.0, 0.05])
+    flipped = failed.copy()
+    flipped[:3, 0] *= -1  # the same grasp, turned by pi about the approach
+    nearby = _top_down([0.51, 0.0, 0.05])
+    turned = _top_down([0.5, 0.0, 0.05], closing_W=(0.0, 1.0, 0.0))
+    beside = _top_down([0.55, 0.0, 0.05])
+    assert repeats_a_failure(flipped, [failed]) and repeats_a_failure(nearby, [failed])
+    assert not repeats_a_failure(turned, [failed]) and not repeats_a_failure(beside, [failed])
+    assert not repeats_a_failure(failed, [])

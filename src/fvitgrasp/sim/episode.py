@@ -204,6 +204,7 @@ class _Episode:
         self.plant_ctx = self.plant.GetMyContextFromRoot(self.ctx)
         self.data: dict = {}  # what the pictures are drawn from
         self.object_centre_W = None  # of the latest look
+        self.failed_X_WG: list[np.ndarray] = []  # grasps executed that did not hold
         self.pictures: dict[str, str] = {}
 
     # -- looking --------------------------------------------------------------------------
@@ -261,7 +262,10 @@ class _Episode:
         rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
         q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
         reasons = []
-        for rank in found.order[: self.opts.max_plan_attempts]:
+        # a re-pick does not repeat a grasp that already failed to hold (unless nothing else is left)
+        order = [r for r in found.order if not repeats_a_failure(found.grasps.X_WG[r], self.failed_X_WG)] \
+            or list(found.order)
+        for rank in order[: self.opts.max_plan_attempts]:
             X_WG = found.grasps.X_WG[rank]
             hang = X_WG[2, 3] - proposal.p_W[:, 2].min()  # how far the object reaches below G
             lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
@@ -418,11 +422,23 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         view, points = ep.look(source)
         if len(points) < opts.min_object_points:
             break  # placed (finish() checks it rests in the target) or lost elsewhere
+        ep.failed_X_WG.append(plan.poses["grasp"])  # still in the source bin: try elsewhere next
         if attempt < opts.max_pick_attempts:
             ep.return_home(previous_plan)
             view, points = ep.look(source)
     ep.picture("after")
     return ep.finish("", t_episode)
+
+
+def repeats_a_failure(X_WG: np.ndarray, failed: list, distance: float = 0.02, angle_deg: float = 30.0) -> bool:
+    """Whether ``X_WG`` is (nearly) one of the ``failed`` grasps (executed, did not hold):
+    its origin within ``distance`` (m) and its closing axis within ``angle_deg`` of one of
+    them, either sign (the gripper is symmetric)."""
+    for X in failed:
+        close = np.linalg.norm(np.asarray(X)[:3, 3] - X_WG[:3, 3]) < distance
+        if close and abs(float(np.asarray(X)[:3, 0] @ X_WG[:3, 0])) > np.cos(np.deg2rad(angle_deg)):
+            return True
+    return False
 
 
 def _floor_z(scenario: Scenario, bin_name: str) -> float:
