@@ -63,9 +63,13 @@ def as_rects(pred) -> GraspRects:
                      f"of shape {np.shape(pred)}")
 
 
-def region_corners(rects: GraspRects, settings: HybridSettings) -> np.ndarray:
-    """Corners (N, 4, 2) of the predicted rectangles grown to the seed region."""
+def region_corners(rects: GraspRects, settings: HybridSettings, min_w_px: float | None = None) -> np.ndarray:
+    """Corners (N, 4, 2) of the predicted rectangles grown to the seed region. ``min_w_px``
+    (default ``settings.min_w_px``) is the least width along the closing edge before the
+    margin: the proposer passes the open gripper's outer width in pixels, so that all that
+    could lie between or under the open fingers is in the region and its checks."""
     a = rects.array.copy()
-    a[:, 3] = np.maximum(a[:, 3], settings.min_w_px) + 2 * settings.margin_px
+    min_w = settings.min_w_px if min_w_px is None else max(settings.min_w_px, float(min_w_px))
+    a[:, 3] = np.maximum(a[:, 3], min_w) + 2 * settings.margin_px
     a[:, 4] = np.maximum(a[:, 4], settings.min_h_px) + 2 * settings.margin_px
     return GraspRects(a).corners()

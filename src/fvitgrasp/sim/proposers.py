@@ -66,6 +66,23 @@ class Proposal:
         return self.t_cloud_s + self.t_detector_s + self.t_search_s
 
 
+def gripper_width_px(view: BinView, rect, gripper=None) -> float:
+    """The open gripper's outer width (finger to finger, m) in pixels at the depth seen at
+    ``rect``'s centre (0 without a valid depth there): the region must hold everything that
+    could lie between or under the open fingers, or the search's checks cannot see it."""
+    from fvitgrasp.geometry.gripper import WSG_50
+
+    gripper = gripper or WSG_50
+    boxes = gripper.finger_boxes()
+    outer = float(boxes[:, :, 0].max() - boxes[:, :, 0].min())
+    H, W = view.depth.shape[:2]
+    u = int(np.clip(round(float(rect[0])), 0, W - 1))
+    v = int(np.clip(round(float(rect[1])), 0, H - 1))
+    patch = np.asarray(view.depth)[max(v - 3, 0):v + 4, max(u - 3, 0):u + 4]
+    z = patch[np.isfinite(patch) & (patch > 0)]
+    return float(view.intrinsics.fx * outer / np.median(z)) if len(z) else 0.0
+
+
 def _centre(points_W: np.ndarray | None) -> np.ndarray | None:
     return points_W.mean(axis=0) if points_W is not None and len(points_W) else None
 
@@ -162,7 +179,8 @@ class HybridProposer:
         t0 = time.perf_counter()
         rects = as_rects(self.predictor.predict(view.rgb))[: self.settings.n_rects]
         t_detector = time.perf_counter() - t0
-        corners = region_corners(rects, self.settings) if len(rects) else np.zeros((0, 4, 2))
+        corners = (region_corners(rects, self.settings, gripper_width_px(view, rects.array[0]))
+                   if len(rects) else np.zeros((0, 4, 2)))
         info = {"rect": [round(float(x), 2) for x in rects.array[0]] if len(rects) else None,
                 "region_corners": np.round(corners, 1).tolist()}
         return corners, t_detector, info
