@@ -146,6 +146,20 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
 
 
 @pytest.mark.sim
+def test_the_region_is_at_least_as_wide_as_the_open_gripper(view, whole_cloud):
+    from fvitgrasp.sim.proposers import gripper_width_px
+
+    u, v = centre_pixel(view, whole_cloud)
+    z = float(view.depth[int(round(v)), int(round(u))])
+    w_px = gripper_width_px(view, [u, v, 0.0, 10, 10])
+    assert w_px == pytest.approx(view.intrinsics.fx * 0.145 / z, rel=0.02)  # 14.5 cm finger to finger
+    corners = region_corners(GraspRects([[u, v, 0.0, 10, 10]]), HybridSettings(margin_px=0, min_h_px=0), w_px)
+    grown = GraspRects.from_corners(corners).array[0]
+    assert grown[3] == pytest.approx(w_px) and grown[4] == pytest.approx(10)
+    assert gripper_width_px(view, [-50, -50, 0.0, 10, 10]) >= 0  # off the image: clipped, no error
+
+
+@pytest.mark.sim
 def test_hybrid_closes_across_the_objects_narrow_side_and_else_along_the_rectangle(view, whole_cloud):
     import dataclasses
 
