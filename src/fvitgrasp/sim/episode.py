@@ -388,7 +388,9 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         rec.object_extents = {"min_width_m": round(verdict.min_width, 4), "max_width_m": round(verdict.max_width, 4),
                               "height_m": round(verdict.height, 4)}
         if not verdict.graspable:
-            rec.ungraspable = True
+            # only the scene as dropped counts as ungraspable: an object a failed pick knocked
+            # into such a pose is that pick's failure, not the scene's
+            rec.ungraspable = attempt == 1
             if attempt == 1:
                 rec.t_start_to_plan_s = time.perf_counter() - t_start
             return ep.finish(_attempt_reason(attempt, verdict.reason), t_episode)
