@@ -132,10 +132,14 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
     predictor = FixedPredictor([u, v, 0.0, 40, 40], as_corners=as_corners)
     proposal = HybridProposer(predictor, settings).propose(view, scenario, np.random.default_rng(0), checker)
     assert predictor.calls == 1 and proposal.fallback == ""
+    from fvitgrasp.sim.proposers import gripper_width_px
+
     assert 5 <= len(proposal.p_W) < 0.8 * len(whole_cloud)  # a part of the object, not all of it
-    assert 40 * 40 <= proposal.n_points_processed <= 41 * 41  # pixel centres inside the 40 px square
+    # the 40 px square, widened along its closing edge (u) to the open gripper's width
+    w = max(40.0, gripper_width_px(view, [u, v, 0.0, 40, 40]))
+    assert np.floor(w) * 40 <= proposal.n_points_processed <= np.ceil(w + 1) * 41
     uv = project(transform_points(invert_pose(view.X_WC), proposal.p_W), view.intrinsics)
-    assert np.all(np.abs(uv - [u, v]) <= 21.5)  # every searched point images inside the square
+    assert np.all(np.abs(uv[:, 0] - u) <= w / 2 + 1.5) and np.all(np.abs(uv[:, 1] - v) <= 21.5)
     assert proposal.t_detector_s >= 0 and proposal.t_method_s >= proposal.t_search_s
     found = proposal.found
     assert found.feasible.any()
