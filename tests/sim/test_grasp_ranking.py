@@ -41,7 +41,7 @@ def test_lever_arm_is_the_horizontal_offset_across_the_closing_axis():
     through = _top_down([c[0], c[1], 0.05])
     along = _top_down([c[0] + 0.02, c[1], 0.05])   # shifted along the closing axis: no torque
     across = _top_down([c[0], c[1] + 0.03, 0.05])  # shifted across it: 3 cm lever arm
-    la = lever_arm(np.stack([through, along, across]), cloud, WSG_50)
+    la = lever_arm(np.stack([through, along, across]), c, WSG_50)
     np.testing.assert_allclose(la, [0.0, 0.0, 0.03], atol=1e-9)
 
 

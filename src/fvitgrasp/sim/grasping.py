@@ -222,7 +222,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # The extent is taken over the whole closing region (the fingers' full length), so a
     # top face seen between the fingers counts even when the pads reach below it.
     centre_W = p_W.mean(axis=0) if object_centre_W is None else np.asarray(object_centre_W, dtype=float)
-    arm = lever_arm(grasps.X_WG, centre_W[None], gripper)
+    arm = lever_arm(grasps.X_WG, centre_W, gripper)
     rank_score = grasps.score - s.com_weight * arm / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
         - s.width_weight * np.maximum(0.0, s.width_margin - (gripper.pad_gap() - grasps.width)) / 0.01
@@ -328,15 +328,15 @@ def closing_extent(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> n
     return np.where(inside.any(axis=1), xmax - xmin, 0.0)
 
 
-def lever_arm(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
+def lever_arm(X_WG: np.ndarray, centre_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
     """(K,) lever arm of gravity about each candidate's closing axis: the horizontal distance,
-    across the axis, from the axis (through the middle of the contact pads) to the cloud
-    centroid, a stand-in for the centre of mass. Only the horizontal part matters for a
-    vertical force, which also makes the measure blind to the centroid's height, biased
-    upwards by a camera that sees mostly top faces."""
+    across the axis, from the axis (through the middle of the contact pads) to ``centre_W``
+    (3,), a stand-in for the centre of mass (the cloud's centroid). Only the horizontal part
+    matters for a vertical force, which also makes the measure blind to the centroid's
+    height, biased upwards by a camera that sees mostly top faces."""
     y_pad = gripper.finger_tip_y - gripper.contact_length / 2
     c = X_WG[:, :3, 3] + y_pad * X_WG[:, :3, 1]
-    d = p_W.mean(axis=0) - c
+    d = np.asarray(centre_W, dtype=float) - c
     x = X_WG[:, :3, 0]
     across = np.cross(x, np.array([0.0, 0.0, 1.0]))
     norm = np.linalg.norm(across, axis=1)

@@ -156,7 +156,7 @@ def _package_references(model_file: Path) -> list[str]:
     return sorted(set(re.findall(rf"package://{PACKAGE}/([^<>\"'\s]+)", text)))
 
 
-_DOWNLOADED: set[str] = set()
+_DOWNLOADED: set[str] = set()  # packages fetched (or found in Drake's cache) in this process
 _CHECKED: set[tuple[str, str | None]] = set()
 
 
@@ -172,7 +172,7 @@ def _check_download(package_map) -> None:
     level = log.level
     log.setLevel(logging.WARNING)  # "Downloading ..." is noise when it fails
     try:
-        _DOWNLOADED.add(package_map.GetPath(PACKAGE))
+        package_map.GetPath(PACKAGE)
     except RuntimeError as exc:
         lines = [line.strip(" <>") for line in str(exc).splitlines()]
         first = next((line for line in lines if "urlopen" in line), "") or next(
