@@ -100,14 +100,23 @@ def _readable(out: Path) -> str | None:
     return None
 
 
-def _episodes_done(n: int):
+def _json_count_done(name: str, n: int, noun: str, count=len):
+    """A ``done`` check: ``out/name`` holds ``count(json) >= n`` items."""
     def done(out: Path):
-        path = out / "episodes.json"
+        path = out / name
         if not path.is_file():
-            return "no episodes.json"
-        k = len(json.loads(path.read_text()))
-        return None if k >= n else f"{k} of {n} episodes"
+            return f"no {name}"
+        k = count(json.loads(path.read_text()))
+        return None if k >= n else f"{k} of {n} {noun}"
     return done
+
+
+def _episodes_done(n: int):
+    return _json_count_done("episodes.json", n, "episodes")
+
+
+def _scenes_done(n: int):
+    return _json_count_done("manifest.json", n, "scenes", lambda m: len(m.get("scenes", {})))
 
 
 def _train_done(steps: int):
@@ -119,16 +128,6 @@ def _train_done(steps: int):
             return "no last.ckpt"
         step = torch.load(path, map_location="cpu", weights_only=False).get("global_step", 0)
         return None if step >= steps and (out / "best.safetensors").is_file() else f"step {step} of {steps}"
-    return done
-
-
-def _scenes_done(n: int):
-    def done(out: Path):
-        path = out / "manifest.json"
-        if not path.is_file():
-            return "no manifest.json"
-        k = len(json.loads(path.read_text()).get("scenes", {}))
-        return None if k >= n else f"{k} of {n} scenes"
     return done
 
 
