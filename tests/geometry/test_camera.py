@@ -8,6 +8,7 @@ import pytest
 from fvitgrasp.geometry.camera import (
     CameraIntrinsics,
     backproject,
+    column_polygon,
     depth_to_points_C,
     invert_pose,
     points_in_image_polygon,
@@ -149,3 +150,23 @@ def test_region_world_box_on_a_known_camera():
 def test_region_world_box_rejects_planes_behind_the_camera():
     with pytest.raises(ValueError, match="does not meet the plane"):
         region_world_box(np.array([[0, 0], [10, 0], [10, 10.0]]), INTR, _looking_down(1.0), 0.0, 2.0)
+
+
+def test_column_polygon_holds_the_column_under_a_region():
+    X_WC = _looking_down(1.0)
+    # a region right of the principal point, lifted at depth 0.8 m (z_W = 0.2)
+    square = np.array([[41.0, 20.0], [51.0, 20.0], [51.0, 30.0], [41.0, 30.0]])
+    footprint, column = column_polygon(square, 0.8, INTR, X_WC, z_min_W=0.0, z_max_W=0.3)
+    np.testing.assert_allclose(footprint[0], [(41 - INTR.cx) * 0.8 / INTR.fx, -(20 - INTR.cy) * 0.8 / INTR.fy])
+    # every point of the vertical column under the footprint, floor to rim, is in its image ...
+    rng = np.random.default_rng(0)
+    lo, hi = footprint.min(axis=0), footprint.max(axis=0)
+    p_W = np.column_stack([rng.uniform(lo[0], hi[0], 2000), rng.uniform(lo[1], hi[1], 2000),
+                           rng.uniform(0.0, 0.3, 2000)])
+    assert points_in_image_polygon(p_W, column, INTR, X_WC).all()
+    # ... including the side below the footprint's edge nearest the axis, outside the region itself
+    side = np.column_stack([np.full(50, lo[0]), np.full(50, (lo[1] + hi[1]) / 2), np.linspace(0, 0.15, 50)])
+    assert points_in_image_polygon(side, column, INTR, X_WC).all()
+    assert not points_in_image_polygon(side, square, INTR, X_WC).any()
+    with pytest.raises(ValueError, match="depth_C must be > 0"):
+        column_polygon(square, 0.0, INTR, X_WC, 0.0, 0.3)

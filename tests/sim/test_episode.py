@@ -87,3 +87,35 @@ def test_grasps_that_slipped_now_hold(drake_models, obj, seed, before):
     assert rec.n_attempts == 1
     x, y, _ = np.asarray(rec.X_WO_final)[:3, 3]
     assert abs(x) < 0.15 and abs(y + 0.58) < 0.2  # set down in the middle of bin2, away from the rims
+
+
+class _FixedRect:
+    """A predictor that always answers one rectangle (cx, cy, theta, w, h) in pixels."""
+
+    def __init__(self, rect):
+        from fvitgrasp.geometry.rects import GraspRects
+
+        self.rects = GraspRects([rect])
+
+    def predict(self, rgb):
+        return self.rects
+
+
+@pytest.mark.slow
+def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models):
+    """A cracker box standing on end (21 cm tall); the rectangle is the one the first shipped
+    detector gave on this scene. The lift height came from the searched cloud, for the
+    hybrid the detected region only (the top face): the box's bottom, 20 cm lower, caught
+    on bin1's wall and the box fell over ("pick attempt 2: ungraspable")."""
+    import dataclasses
+
+    from fvitgrasp.sim.episode import run_episode
+    from fvitgrasp.sim.proposers import HybridProposer
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario("003_cracker_box", 605)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    rec = run_episode(scenario, HybridProposer(_FixedRect([257.87, 228.65, -0.36, 63.42, 12.58])))
+    assert rec.object_extents["height_m"] > 0.2  # standing on end, as dropped
+    assert rec.success and rec.n_attempts == 1, rec.reason
+    assert rec.n_region_fallbacks == 0

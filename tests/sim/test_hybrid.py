@@ -11,7 +11,7 @@ import pytest
 from fvitgrasp.geometry.camera import CameraIntrinsics, invert_pose, project, transform_points
 from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.sim.hybrid import GraspPredictor, HybridSettings, region_corners
-from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, view_cloud
+from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, region_columns, view_cloud
 from fvitgrasp.sim.proposers import GeometricProposer, HybridProposer
 from fvitgrasp.sim.scenario import Scenario
 
@@ -73,6 +73,47 @@ def test_region_lifts_only_its_pixels_and_excludes_floor_and_walls():
     assert view_cloud(view, CloudSettings(voxel_size=1e-4))[2] == 80 * 80
 
 
+def _standing_box_view() -> tuple[BinView, float]:
+    """The top-down camera of :func:`_top_down_view` over a 10 cm high box whose footprint is
+    x in [0.1, 0.2], y in [-0.05, 0.05]: its top face, and its side face x = 0.1, which faces
+    the camera's axis and so is seen beside the top face. Returns the view and the top
+    face's first column."""
+    view = _top_down_view(box=(slice(0, 0), slice(0, 0)))
+    K, depth = view.intrinsics, view.depth
+    u = np.arange(640)[None, :].repeat(480, 0).astype(float)
+    v = np.arange(480)[:, None].repeat(640, 1).astype(float)
+    x_top = (u - K.cx) * 0.9 / K.fx
+    y_top = -(v - K.cy) * 0.9 / K.fy
+    top = (x_top >= 0.1) & (x_top <= 0.2) & (np.abs(y_top) <= 0.05)
+    with np.errstate(divide="ignore"):
+        z_side = np.where(u > K.cx, K.fx * 0.1 / (u - K.cx), np.inf)  # camera depth on the plane x_W = 0.1
+    y_side = -(v - K.cy) * z_side / K.fy
+    side = (z_side > 0.9) & (z_side <= 1.0) & (np.abs(y_side) <= 0.05)
+    depth[top] = 0.9
+    depth[side] = z_side[side]
+    return view, float(K.cx + K.fx * 0.1 / 0.9)
+
+
+def test_the_column_region_reaches_the_side_below_a_detected_top():
+    view, u_edge = _standing_box_view()
+    # a region on the top face, a few pixels over its edge nearest the camera's axis
+    corners = np.array([[u_edge - 3, 220], [u_edge + 30, 220], [u_edge + 30, 260], [u_edge - 3, 260]], dtype=float)
+    fine = CloudSettings(voxel_size=1e-3)
+    rect_only, _, _ = view_cloud(view, fine, pixels=polygon_pixels([corners], 640, 480))
+    assert rect_only[:, 2].min() > 0.05  # the top face and the side's top few centimetres
+    polygons, footprints = region_columns(view, [corners])
+    p_W, _, _ = view_cloud(view, fine, pixels=polygon_pixels(polygons, 640, 480), footprints_xy=footprints)
+    side = p_W[p_W[:, 2] < 0.09]
+    assert len(side) > 20 and np.allclose(side[:, 0], 0.1, atol=2e-3)   # the side face ...
+    assert side[:, 2].min() < 0.01                                      # ... down to the floor
+    top = p_W[p_W[:, 2] >= 0.09]
+    assert len(top) >= 0.9 * len(rect_only)
+    # nothing from outside the footprint: the column is under the region, not the whole box
+    lo, hi = footprints[0].min(axis=0), footprints[0].max(axis=0)
+    assert np.all((p_W[:, :2] >= lo - 1e-3) & (p_W[:, :2] <= hi + 1e-3))
+    assert top[:, 0].max() < 0.2 - 0.02
+
+
 def test_region_pixels_are_clipped_to_the_image():
     corners = np.array([[-50, -50], [30, -50], [30, 10], [-50, 10]], dtype=float)
     u, v = polygon_pixels([corners], 640, 480)
@@ -128,7 +169,8 @@ def test_region_grows_by_the_margin():
 @pytest.mark.parametrize("as_corners", [False, True])
 def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, checker, as_corners):
     u, v = centre_pixel(view, whole_cloud)
-    settings = HybridSettings(margin_px=0, min_w_px=0, min_h_px=0, min_points=5)
+    # the grown rectangle's pixels only (the column to the floor: test_the_column_region_...)
+    settings = HybridSettings(margin_px=0, min_w_px=0, min_h_px=0, min_points=5, column=False)
     predictor = FixedPredictor([u, v, 0.0, 40, 40], as_corners=as_corners)
     proposal = HybridProposer(predictor, settings).propose(view, scenario, np.random.default_rng(0), checker)
     assert predictor.calls == 1 and proposal.fallback == ""
@@ -216,7 +258,7 @@ def test_one_hybrid_episode_moves_the_object_to_the_other_bin(view, whole_cloud,
     assert rec.success, rec.reason
     assert (rec.source_bin, rec.target_bin) == ("bin1", "bin2")
     assert predictor.calls == rec.n_attempts and rec.n_region_fallbacks == 0
-    assert rec.n_cloud_points < len(whole_cloud) and rec.t_detector_s > 0
+    assert rec.n_points_processed < 0.1 * view.depth.size * rec.n_attempts and rec.t_detector_s > 0
     assert rec.t_method_s == pytest.approx(rec.t_cloud_s + rec.t_detector_s + rec.t_grasp_search_s)
 
 

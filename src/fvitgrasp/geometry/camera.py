@@ -247,3 +247,38 @@ def region_world_box(
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     lo[2], hi[2] = z_min_W, z_max_W  # exact, not rounded through the ray maths
     return lo, hi
+
+
+def column_polygon(
+    polygon_uv: np.ndarray,
+    depth_C: float,
+    intrinsics: CameraIntrinsics,
+    X_WC: np.ndarray,
+    z_min_W: float,
+    z_max_W: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The vertical world column under an image region, and that column's image.
+
+    ``polygon_uv`` (M, 2) is lifted at the z-depth ``depth_C`` (m, e.g. the object's top
+    surface seen in the region): its world ``x, y`` are the column's footprint. The column
+    is the footprint from ``z_W = z_min_W`` (the bin floor) to ``z_W = z_max_W`` (the rim);
+    its image is the convex hull of its 2M projected corners. A region drawn on an
+    object's top face thus reaches the object's visible sides below that face, which
+    perspective puts beside the face in the image.
+
+    Returns ``(footprint_xy (M, 2), column_uv (K, 2))``. Raises ValueError for a
+    non-positive depth or a column corner behind the camera.
+    """
+    polygon = _as_points(polygon_uv, 2, "polygon_uv")
+    X_WC = _as_pose(X_WC, "X_WC")
+    if not depth_C > 0:
+        raise ValueError(f"depth_C must be > 0, found {depth_C}")
+    if not (z_min_W < z_max_W):
+        raise ValueError(f"z_min_W ({z_min_W}) must be below z_max_W ({z_max_W})")
+    footprint = transform_points(X_WC, backproject(polygon[:, 0], polygon[:, 1], depth_C, intrinsics))[:, :2]
+    corners_W = np.vstack([np.column_stack([footprint, np.full(len(footprint), z)]) for z in (z_min_W, z_max_W)])
+    uv = project(transform_points(invert_pose(X_WC), corners_W), intrinsics)
+    if not np.isfinite(uv).all():
+        raise ValueError("a corner of the column lies behind the camera")
+    hull = shapely.MultiPoint(uv).convex_hull
+    return footprint, np.asarray(hull.exterior.coords)[:-1] if hull.geom_type == "Polygon" else polygon

@@ -204,6 +204,7 @@ class _Episode:
         self.plant_ctx = self.plant.GetMyContextFromRoot(self.ctx)
         self.data: dict = {}  # what the pictures are drawn from
         self.object_centre_W = None  # of the latest look
+        self.object_bottom_z = None  # lowest seen object point of the latest look (m, world z)
         self.failed_X_WG: list[np.ndarray] = []  # grasps executed that did not hold
         self.pictures: dict[str, str] = {}
 
@@ -222,6 +223,7 @@ class _Episode:
         self.rec.t_perception_s += t2 - t0
         # where the object is set down from: the middle of what the camera sees of it
         self.object_centre_W = (points.min(axis=0) + points.max(axis=0)) / 2 if len(points) else None
+        self.object_bottom_z = float(points[:, 2].min()) if len(points) else None
         return view, points
 
     def picture(self, key: str) -> None:
@@ -267,7 +269,10 @@ class _Episode:
             or list(found.order)
         for rank in order[: self.opts.max_plan_attempts]:
             X_WG = found.grasps.X_WG[rank]
-            hang = X_WG[2, 3] - proposal.p_W[:, 2].min()  # how far the object reaches below G
+            # how far the object reaches below G: from the whole object the look saw, not the
+            # searched cloud, which for the hybrid is the detected region only (a standing box's
+            # top face: its bottom, 20 cm lower, would drag over the bin wall)
+            hang = X_WG[2, 3] - lowest_point_z(proposal.p_W, self.object_bottom_z)
             lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
             candidate = self.tools.planner.plan_pick_and_place(X_WG, q_now, self.ctx.get_time(), source,
                                                                target, lift_z, object_centre_W)
@@ -432,6 +437,18 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     return ep.finish("", t_episode)
 
 
+def lowest_point_z(searched_p_W: np.ndarray, look_bottom_z: float | None) -> float:
+    """World height of the lowest object point seen: of the searched cloud and of the look's
+    whole-object points together (the hybrid's cloud is only the detected region; either may
+    be all there is)."""
+    zs = [float(np.min(searched_p_W[:, 2]))] if len(searched_p_W) else []
+    if look_bottom_z is not None:
+        zs.append(float(look_bottom_z))
+    if not zs:
+        raise ValueError("no object point seen: nothing to lift")
+    return min(zs)
+
+
 def repeats_a_failure(X_WG: np.ndarray, failed: list, distance: float = 0.02, angle_deg: float = 30.0) -> bool:
     """Whether ``X_WG`` is (nearly) one of the ``failed`` grasps (executed, did not hold):
     its origin within ``distance`` (m) and its closing axis within ``angle_deg`` of one of
@@ -522,10 +539,15 @@ def _plot_region(path: Path, view, proposal) -> str:
         axes[0].fill(*rect.T, fill=False, ec="red", lw=1.5, label="predicted grasp")
     for poly in corners:
         axes[0].fill(*poly.T, fill=False, ec="yellow", lw=1.2, ls="--", label="region (grown)")
+    # the pixels lifted: the grown rectangle, or the image of the world column under it
+    polygons = [np.asarray(p, dtype=float) for p in proposal.info.get("region_polygons", corners)]
+    if proposal.info.get("region_polygons"):
+        for poly in polygons:
+            axes[0].fill(*poly.T, fill=False, ec="cyan", lw=1.0, label="column to the floor (lifted)")
     axes[0].legend(loc="lower right", fontsize=8)
     axes[0].set_title("detector on the camera image")
     mask = np.zeros((H, W), dtype=bool)
-    u, v = polygon_pixels(corners, W, H)
+    u, v = polygon_pixels(polygons, W, H)
     mask[v, u] = True
     axes[1].imshow(mask, cmap="gray")
     axes[1].set_title(f"region mask ({int(mask.sum())} px of {H * W})")

@@ -44,13 +44,19 @@ class HybridSettings:
     rectangle is a jaw footprint, thinner than the object it grasps); ``min_w_px`` /
     ``min_h_px``: the region is at least this large before the margin; ``min_points``: fewer
     cloud points in the region than this -> fall back to the whole cloud; ``n_rects``: how
-    many of the predictor's rectangles (best first) make the region (their union)."""
+    many of the predictor's rectangles (best first) make the region (their union);
+    ``column``: the region reaches down to the floor -- the world column under the grown
+    rectangle (lifted at the object's top), between the bin's floor and rim, projected back
+    into the image -- so that the object's sides below a detected top face are searched
+    too (without them a standing box's grasp sees only its top edges: pads that slip, and
+    the box's height unknown to the planner); False: the grown rectangle's pixels only."""
 
     margin_px: float = 12.0
     min_w_px: float = 20.0
     min_h_px: float = 20.0
     min_points: int = 15
     n_rects: int = 1
+    column: bool = True
 
 
 def as_rects(pred) -> GraspRects:

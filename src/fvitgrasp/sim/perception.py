@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fvitgrasp.geometry.camera import CameraIntrinsics, backproject, depth_to_points_C, transform_points
+from fvitgrasp.geometry.camera import (CameraIntrinsics, backproject, column_polygon, depth_to_points_C,
+                                      transform_points)
 from fvitgrasp.geometry.pointcloud import crop_box, estimate_normals, voxel_downsample
 from fvitgrasp.sim.scenario import BinSpec, CameraSpec
 
@@ -169,13 +170,44 @@ def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np
     return flat % width, flat // width
 
 
+def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25):
+    """Each image region (e.g. a grown grasp rectangle) as the image of the world column
+    under it, from the bin's floor to its rim (:func:`fvitgrasp.geometry.camera.column_polygon`).
+
+    The footprint is the region lifted at the ``top_quantile`` of its pixels' valid depths
+    (the nearest quarter by default: the object's top, when the object fills a quarter of
+    the region; the floor otherwise, a larger footprint). Returns ``(polygons_uv,
+    footprints_xy)``; a region without a valid depth stays as it is, and then
+    ``footprints_xy`` is None (nothing to crop to).
+    """
+    H, W = view.depth.shape[:2]
+    lo_d, hi_d = view.depth_range
+    polygons, footprints = [], []
+    for poly in polygons_uv:
+        u, v = polygon_pixels([poly], W, H)
+        z = np.asarray(view.depth)[v, u].astype(float)
+        z = z[np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)]
+        if len(z) == 0:
+            polygons.append(np.asarray(poly, dtype=float))
+            footprints.append(None)
+            continue
+        footprint, column = column_polygon(poly, float(np.quantile(z, top_quantile)), view.intrinsics,
+                                           view.X_WC, float(view.crop_lo_W[2]), float(view.crop_hi_W[2]))
+        polygons.append(column)
+        footprints.append(footprint)
+    return polygons, (None if any(f is None for f in footprints) else footprints)
+
+
 def view_cloud(view: BinView, settings: CloudSettings | None = None,
-               pixels: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+               pixels: tuple[np.ndarray, np.ndarray] | None = None,
+               footprints_xy=None) -> tuple[np.ndarray, np.ndarray, int]:
     """The view's cloud in world: ``(p_W, n_W, n_points_in_crop)``.
 
     ``pixels`` ``(u, v)`` limits the back-projection to those pixels (the hybrid method's
     detected region): only they are lifted, cropped (heights bounded by the bin's floor and
-    rim), downsampled and given normals. ``None``: the whole image.
+    rim), downsampled and given normals. ``None``: the whole image. ``footprints_xy`` (a
+    list of (M, 2) world ``x, y`` polygons, see :func:`region_columns`) further keeps only
+    the lifted points above one of them.
     """
     settings = settings or CloudSettings()
     if pixels is None:
@@ -186,6 +218,13 @@ def view_cloud(view: BinView, settings: CloudSettings | None = None,
     lo_d, hi_d = view.depth_range
     ok = np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)
     p_W = transform_points(view.X_WC, backproject(u[ok], v[ok], z[ok], view.intrinsics))
+    if footprints_xy is not None:
+        import shapely
+
+        above = np.zeros(len(p_W), dtype=bool)
+        for fp in footprints_xy:
+            above |= shapely.intersects_xy(shapely.Polygon(fp), p_W[:, 0], p_W[:, 1])
+        p_W = p_W[above]
     return cloud_from_points(p_W, view.X_WC, view.crop_lo_W, view.crop_hi_W, settings)
 
 

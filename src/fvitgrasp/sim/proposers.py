@@ -31,7 +31,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from fvitgrasp.sim.hybrid import HybridSettings, as_rects, region_corners
-from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, view_cloud
+from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, region_columns, view_cloud
 
 __all__ = ["Proposal", "GraspProposer", "GeometricProposer", "HybridProposer"]
 
@@ -191,8 +191,10 @@ class HybridProposer:
         corners, t_detector, info = self.region(view)
         t0 = time.perf_counter()
         H, W = view.depth.shape[:2]
-        u, v = polygon_pixels(corners, W, H)
-        p_W, n_W, n_raw = view_cloud(view, self.cloud, pixels=(u, v))
+        polygons, footprints = region_columns(view, corners) if self.settings.column else (corners, None)
+        info["region_polygons"] = [np.round(p, 1).tolist() for p in polygons]
+        u, v = polygon_pixels(polygons, W, H)
+        p_W, n_W, n_raw = view_cloud(view, self.cloud, pixels=(u, v), footprints_xy=footprints)
         t1 = time.perf_counter()
         info["n_region_points"] = int(len(p_W))
         proposal = None
