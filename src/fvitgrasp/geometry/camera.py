@@ -31,6 +31,7 @@ __all__ = [
     "invert_pose",
     "points_in_image_polygon",
     "region_world_box",
+    "column_polygon",
 ]
 
 
