@@ -101,21 +101,37 @@ class _FixedRect:
         return self.rects
 
 
-@pytest.mark.slow
-def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models):
-    """A cracker box standing on end (21 cm tall); the rectangle is the one the first shipped
-    detector gave on this scene. The lift height came from the searched cloud, for the
-    hybrid the detected region only (the top face): the box's bottom, 20 cm lower, caught
-    on bin1's wall and the box fell over ("pick attempt 2: ungraspable")."""
+def _whole_bin_hybrid_episode(obj: str, seed: int, rect):
     import dataclasses
 
     from fvitgrasp.sim.episode import run_episode
     from fvitgrasp.sim.proposers import HybridProposer
     from fvitgrasp.sim.scenario import Scenario
 
-    scenario = Scenario("003_cracker_box", 605)
+    scenario = Scenario(obj, seed)
     scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
-    rec = run_episode(scenario, HybridProposer(_FixedRect([257.87, 228.65, -0.36, 63.42, 12.58])))
+    return run_episode(scenario, HybridProposer(_FixedRect(rect)))
+
+
+@pytest.mark.slow
+def test_a_hybrid_re_pick_searches_the_whole_bin(drake_models):
+    """A gelatin box in a corner; the rectangle (the first shipped detector's) covers part of
+    it, and every candidate of that region slipped: three picks from the same region ended
+    "after 3 pick attempts: object ended in bin1". A re-pick now searches the whole bin."""
+    rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, [418.21, 323.3, -0.76, 60.83, 14.42])
+    assert rec.success, rec.reason
+    assert rec.n_attempts == 2
+    assert [p["fallback"] for p in rec.proposals] == ["", "re-pick after a grasp that did not hold"]
+    assert rec.n_region_fallbacks == 1
+
+
+@pytest.mark.slow
+def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models):
+    """A cracker box standing on end (21 cm tall); the rectangle is the one the first shipped
+    detector gave on this scene. The lift height came from the searched cloud, for the
+    hybrid the detected region only (the top face): the box's bottom, 20 cm lower, caught
+    on bin1's wall and the box fell over ("pick attempt 2: ungraspable")."""
+    rec = _whole_bin_hybrid_episode("003_cracker_box", 605, [257.87, 228.65, -0.36, 63.42, 12.58])
     assert rec.object_extents["height_m"] > 0.2  # standing on end, as dropped
     assert rec.success and rec.n_attempts == 1, rec.reason
     assert rec.n_region_fallbacks == 0

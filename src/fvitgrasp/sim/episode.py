@@ -23,6 +23,7 @@ first ``warmup_time`` of simulated time done) to the first completed plan. Failu
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import time
@@ -384,6 +385,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         source, target = target, source
     rec.source_bin, rec.target_bin = source, target
     previous_plan = None
+    widen = None  # set after a pick: how a re-pick searches wider (None: ask the proposer again)
     for attempt in range(1, opts.max_pick_attempts + 1):
         rec.n_attempts = attempt
         if len(points) < opts.min_object_points:
@@ -400,7 +402,14 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
                 rec.t_start_to_plan_s = time.perf_counter() - t_start
             return ep.finish(_attempt_reason(attempt, verdict.reason), t_episode)
 
-        proposal = ep.propose(proposer, view, rng)
+        if widen is not None:
+            # a re-pick after a grasp that did not hold: the narrower search it came from
+            # (the hybrid's detected region) is not trusted twice; the whole bin instead
+            proposal = ep.propose(functools.partial(widen, reason="re-pick after a grasp that did not hold"),
+                                  view, rng)
+        else:
+            proposal = ep.propose(proposer, view, rng)
+        region_widen = proposal.widen
         if not proposal.found.feasible.any():
             if attempt == 1:
                 rec.t_start_to_plan_s = time.perf_counter() - t_start
@@ -421,6 +430,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
                 attempt, f"no feasible motion plan for {len(reasons)} grasp candidates (most often: {common})"),
                 t_episode)
         ep.data.update(plan=plan, X_WG=proposal.found.grasps.X_WG[rec.grasp_rank])
+        widen = widen or region_widen
 
         ep.execute(plan)
         previous_plan = plan

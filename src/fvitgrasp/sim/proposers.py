@@ -56,7 +56,8 @@ class Proposal:
     fallback: str = ""            # why the whole bin was searched after all (empty: it was not)
     info: dict = field(default_factory=dict)
     # A wider search to fall back on when none of these candidates plans (the hybrid's
-    # region -> the whole bin): ``widen(view, scenario, rng, checker) -> Proposal``; None
+    # region -> the whole bin): ``widen(view, scenario, rng, checker, reason=...) ->
+    # Proposal`` (``reason`` is recorded as its fallback), also used for re-picks; None
     # when there is nothing wider.
     widen: Callable | None = field(default=None, repr=False)
 
@@ -224,9 +225,11 @@ class HybridProposer:
         whole.info = info
         return whole
 
-    def _widen(self, view: BinView, scenario, rng: np.random.Generator, checker, info: dict) -> Proposal:
-        """The whole bin, searched after the region's candidates all failed to plan."""
+    def _widen(self, view: BinView, scenario, rng: np.random.Generator, checker, info: dict,
+               reason: str = "no candidate in the detected region plans") -> Proposal:
+        """The whole bin, searched after the region's candidates all failed to plan (or for
+        a re-pick, see :func:`fvitgrasp.sim.episode.run_episode`)."""
         whole = _whole_bin(view, scenario, rng, checker, self.cloud, None)
-        whole.fallback = "no candidate in the detected region plans"
+        whole.fallback = reason
         whole.info = dict(info)
         return whole
