@@ -350,7 +350,9 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     part that differs between methods: it turns a bin's rendered view into grasp candidates.
     The state machine: look into the first bin (the second if the first is empty); end as
     ``ungraspable`` when no two-finger grasp can exist in the object's resting pose; propose;
-    plan; execute; look again, and pick again while the object is still in the source bin.
+    plan; execute; look again, and pick again while the object is still in the source bin
+    (skipping grasps that failed; with the proposal's wider search, ``Proposal.widen``,
+    when it has one: the hybrid's region is not trusted twice).
     """
     from fvitgrasp.geometry.graspability import assess_graspability
     from fvitgrasp.geometry.gripper import WSG_50
