@@ -170,6 +170,13 @@ def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np
     return flat % width, flat // width
 
 
+def valid_depth(view: BinView, z: np.ndarray) -> np.ndarray:
+    """Mask of the depths ``z`` (m, sampled from ``view.depth``) that are measurements: finite,
+    positive and inside the camera's depth range."""
+    lo_d, hi_d = view.depth_range
+    return np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)
+
+
 def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25):
     """Each image region (e.g. a grown grasp rectangle) as the image of the world column
     under it, from the bin's floor to its rim (:func:`fvitgrasp.geometry.camera.column_polygon`).
@@ -181,12 +188,11 @@ def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25):
     ``footprints_xy`` is None (nothing to crop to).
     """
     H, W = view.depth.shape[:2]
-    lo_d, hi_d = view.depth_range
     polygons, footprints = [], []
     for poly in polygons_uv:
         u, v = polygon_pixels([poly], W, H)
         z = np.asarray(view.depth)[v, u].astype(float)
-        z = z[np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)]
+        z = z[valid_depth(view, z)]
         if len(z) == 0:
             polygons.append(np.asarray(poly, dtype=float))
             footprints.append(None)
@@ -215,8 +221,7 @@ def view_cloud(view: BinView, settings: CloudSettings | None = None,
                                 settings, view.depth_range)
     u, v = (np.asarray(a, dtype=int) for a in pixels)
     z = np.asarray(view.depth)[v, u].astype(float)
-    lo_d, hi_d = view.depth_range
-    ok = np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)
+    ok = valid_depth(view, z)
     p_W = transform_points(view.X_WC, backproject(u[ok], v[ok], z[ok], view.intrinsics))
     if footprints_xy is not None:
         import shapely
