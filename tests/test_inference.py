@@ -127,6 +127,40 @@ def test_fast_inference_copy_predicts_what_the_trained_model_does():
     assert any(isinstance(m, nn.BatchNorm2d) for m in model.modules())
 
 
+def test_compiled_detector_predicts_what_the_fast_one_does_without_compiling_again():
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    fast = GraspDetector(model, "rect_cossin", 64, 200)
+    compiled = GraspDetector(model, "rect_cossin", 64, 200, compile=True)
+    if compiled.backend != "compile":
+        pytest.skip("torch.compile cannot compile on this machine (the detector warned and runs uncompiled)")
+    assert compiled.setup_s > 0
+    rng = np.random.default_rng(2)
+    from torch._dynamo.utils import counters
+
+    frames0 = counters["stats"]["unique_graphs"]
+    for _ in range(2):
+        rgb = rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+        a, b = fast.predict(rgb), compiled.predict(rgb)
+        assert np.abs(a.array - b.array).max() < 1e-3, (a, b)
+    # the graph compiled at load serves real images: no second compile (slower, unfrozen)
+    assert counters["stats"]["unique_graphs"] == frames0
+
+
+def test_a_detector_that_cannot_compile_warns_and_runs_uncompiled(monkeypatch):
+    import fvitgrasp.models.fast as fast_module
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("torch.compile failed: no C++ compiler")
+
+    monkeypatch.setattr(fast_module, "compile_for_inference", fail)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):
+        det = GraspDetector(model, "rect_cossin", 64, 200, compile=True)
+    assert det.backend == "fast"
+    assert det.predict(np.zeros((240, 320, 3), dtype=np.uint8)).array.shape == (1, 5)
+
+
 def test_checkpoint_without_crop_uses_the_short_side(tmp_path):
     model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
     path = save_checkpoint(tmp_path / "m.safetensors", model, {})

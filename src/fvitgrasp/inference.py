@@ -61,6 +61,15 @@ class GraspDetector:
     convolutions, the deformable convolution as an exact gather, channels-last), float32:
     the same outputs to about 1e-7, about a quarter less time per image on this project's
     CPU. ``model`` stays the trainable original.
+
+    With ``compile`` that copy is also compiled by ``torch.compile`` (frozen weights,
+    :func:`fvitgrasp.models.fast.compile_for_inference`) for one image at a time, here and
+    now: 15-35 s once per process on this project's 2-core CPU (less with Inductor's disk
+    cache warm), then about 3.5x faster per image with the same outputs to ~1e-7. Meant for
+    a process that predicts many images one by one (a station's episodes). Where it cannot
+    compile (no C++ compiler), it warns and runs the uncompiled copy; ``backend`` says
+    which runs (``"eager"``, ``"fast"`` or ``"compile"``) and ``setup_s`` how long the
+    compilation took.
     """
 
     def __init__(
@@ -72,29 +81,54 @@ class GraspDetector:
         device: str | torch.device = "cpu",
         metadata: dict[str, Any] | None = None,
         fast: bool = True,
+        compile: bool = False,
     ) -> None:
+        import time
+
         from fvitgrasp.models.fast import optimize_for_inference
 
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
-        self.fast = bool(fast)
-        self._forward = optimize_for_inference(self.model) if self.fast else self.model
         self.head_type = head_type
         self.img_size = int(img_size)
         self.crop_size = None if crop_size is None else int(crop_size)
         self.metadata = dict(metadata or {})
+        self.fast = bool(fast or compile)
+        self._forward = optimize_for_inference(self.model) if self.fast else self.model
+        self.backend = "fast" if self.fast else "eager"
+        self.setup_s = 0.0
+        if compile:
+            t0 = time.perf_counter()
+            self._compile()
+            self.setup_s = time.perf_counter() - t0
+
+    def _compile(self) -> None:
+        import warnings
+
+        from fvitgrasp.models.fast import compile_for_inference
+
+        # made as predict_batch makes its inputs (same strides), so the compiled graph's
+        # guards hold and nothing compiles again on the first real image
+        blank = np.zeros((1, self.img_size, self.img_size, 3), dtype=np.uint8)
+        example = images_to_tensor(blank).to(self.device)
+        try:
+            self._forward = compile_for_inference(self.model, example)
+            self.backend = "compile"
+        except RuntimeError as exc:
+            warnings.warn(f"GraspDetector: {exc}; running the uncompiled fast model instead", stacklevel=3)
 
     @classmethod
-    def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True) -> "GraspDetector":
+    def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True,
+                        compile: bool = False) -> "GraspDetector":
         """A checkpoint shipped in the package, by name (``"drake-bin"``; see
         :mod:`fvitgrasp.pretrained`). An unknown name lists the known ones."""
         from fvitgrasp.pretrained import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), device, fast)
+        return cls.from_checkpoint(pretrained_path(name), device, fast, compile)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
-                        fast: bool = True) -> "GraspDetector":
+                        fast: bool = True, compile: bool = False) -> "GraspDetector":
         """Load a checkpoint written by training (or by
         :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
 
@@ -116,7 +150,7 @@ class GraspDetector:
             if len(set(img_size)) != 1:
                 raise ValueError(f"checkpoint {path}: non-square img_size {img_size} not supported")
             img_size = img_size[0]
-        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata, fast)
+        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata, fast, compile)
 
     def input_map(self, image_size: tuple[int, int]) -> np.ndarray:
         """(3, 3) map of pixels of an image of ``(W, H)`` -> model-input pixels."""
@@ -130,7 +164,8 @@ class GraspDetector:
         image, _ = apply_affine(rgb, GraspRects.empty(), A, (self.img_size, self.img_size))
         return image, A
 
-    @torch.inference_mode()
+    @torch.no_grad()  # not inference_mode: the compiled graph was made under no_grad, and
+    # inference_mode fails its guards (a slower second compile, 17 instead of 12 ms per image)
     def predict_batch(self, images: Sequence[np.ndarray], batch_size: int = 16) -> list[GraspRects]:
         """One :class:`GraspRects` (one row) per image, each in its own image's pixels.
 

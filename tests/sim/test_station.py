@@ -125,3 +125,28 @@ def test_ik_reaches_a_reachable_pose_and_rejects_an_unreachable_one(drake_models
     far = target.copy()
     far[:3, 3] = [2.0, 0.0, 0.5]
     assert planner.solve_ik(far, home) is None
+
+
+def test_ik_keeps_the_distance_bound_when_the_unconstrained_answer_is_too_close(drake_models, scenario):
+    """solve_ik answers from a cheaper solve without the bins' distance constraint when that
+    answer is clear; here it is not (open fingers straddling a wall), and the constrained
+    solve must still hold the bound."""
+    from fvitgrasp.sim.planner import MotionPlanner
+
+    planner = MotionPlanner(scenario)
+    home = np.array(scenario.iiwa_home)
+    straddle = np.eye(4)
+    straddle[:3, :3] = np.column_stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]])  # fingers down
+    straddle[:3, 3] = scenario.bin("bin1").X_WB()[:3, 3] + [0.2025, 0, 0.25]  # astride the +x wall
+    q_free = planner.solve_ik(straddle, home, min_distance=None)
+    assert q_free is not None
+    d_free = planner.min_distance(q_free)
+    bound = d_free + 0.002  # reachable within the pose tolerances (2 mm, 2 degrees)
+    n0 = planner.n_ik
+    q = planner.solve_ik(straddle, home, min_distance=bound)
+    assert q is not None and planner.n_ik - n0 == 2  # the cheap solve, then the constrained one
+    assert planner.min_distance(q) >= bound - 1e-4
+    clear = straddle.copy()
+    clear[2, 3] += 0.1  # above the rim: the cheap answer stands
+    n0 = planner.n_ik
+    assert planner.solve_ik(clear, home, min_distance=0.01) is not None and planner.n_ik - n0 == 1

@@ -34,7 +34,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from fvitgrasp.models.fast import optimize_for_inference
+from fvitgrasp.models.fast import compile_for_inference, optimize_for_inference
 
 __all__ = ["BACKENDS", "DTYPES", "BackendUnavailable", "Prepared", "prepare_backend"]
 
@@ -109,28 +109,10 @@ def prepare_backend(
 
 
 def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, example: torch.Tensor, mode: str | None):
-    import torch._inductor.config as inductor_config
-
-    import torch._dynamo
-
-    # every prepared copy is a new module instance: a new cache entry for the same code
-    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-    # dwconv_impl="shifted" (fusable with bias + GELU) measured slower than the oneDNN
-    # depthwise conv on the 2-core CPU (43 vs 33 ms, compile bf16, batch 1), so not used
-    fast = optimize_for_inference(model, dtype=dtype)
-    cudagraphs = mode == "reduce-overhead"
-    compiled = torch.compile(fast, mode=mode, dynamic=False, fullgraph=False)
-    # Inductor compiles lazily, on the first call: run it here under freezing so weights
-    # become constants (folded, prepacked for oneDNN on CPU).
-    with inductor_config.patch(freezing=True), torch.no_grad():
-        try:
-            compiled(example)
-            if cudagraphs:  # reduce-overhead records the graph on a later call
-                compiled(example)
-                compiled(example)
-        except Exception as exc:  # compiler toolchain missing, unsupported op, ...
-            raise BackendUnavailable(f"torch.compile failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from exc
-    return compiled
+    try:
+        return compile_for_inference(model, example, dtype=dtype, mode=mode)
+    except RuntimeError as exc:
+        raise BackendUnavailable(str(exc)) from exc
 
 
 def _onnxruntime(model: nn.Module, device: torch.device, example: torch.Tensor, threads: int | None):

@@ -99,7 +99,8 @@ def _build_models(spec: BenchmarkSpec, device: torch.device) -> dict[str, torch.
         if name not in list_models():
             raise ValueError(f"benchmark: unknown model {name!r}; registered: {', '.join(list_models())}")
         torch.manual_seed(spec.seed)
-        models[name] = create_model(name)
+        # at the benchmarked input size: a spatial head is built for one input size
+        models[name] = create_model(name, img_size=tuple(spec.img_size))
     if spec.checkpoint:
         model, _ = load_checkpoint(spec.checkpoint)
         models[f"{model.config.name}@ckpt"] = model

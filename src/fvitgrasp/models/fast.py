@@ -21,6 +21,12 @@ within 1e-4 by tests):
   slower than oneDNN's depthwise conv on the 2-core CPU, so off by default.
 - **channels-last** memory format for ResNet-50 (oneDNN's preferred conv layout; LITv2
   already runs channels-last internally).
+
+:func:`compile_for_inference` adds ``torch.compile`` (Inductor) on top, with frozen
+weights: on this project's 2-core CPU the shipped ``drake-bin`` detector (``fvit_grasp_xs``
+at 256 px, batch 1) ran 13 ms instead of 47 ms (``fvitgrasp benchmark``, interleaved in one
+process), the same outputs to ~3e-7, after a compilation of 15-35 s (faster with
+Inductor's on-disk cache warm).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from torch import nn
 
 from fvitgrasp.models.litv2 import DeformableTokenMerging, DeformConv2dPack, DWConv
 
-__all__ = ["optimize_for_inference", "fold_dtm_batchnorm", "fold_conv_batchnorm"]
+__all__ = ["optimize_for_inference", "compile_for_inference", "fold_dtm_batchnorm", "fold_conv_batchnorm"]
 
 
 @torch.no_grad()
@@ -127,3 +133,36 @@ class _InputCast(nn.Module):
         if isinstance(x, torch.Tensor) and x.is_floating_point():
             x = x.to(self.dtype)
         return self.inner(x)
+
+
+def compile_for_inference(model: nn.Module, example: torch.Tensor, dtype: torch.dtype = torch.float32,
+                          mode: str | None = None) -> nn.Module:
+    """``torch.compile`` of :func:`optimize_for_inference`'s copy of ``model``, compiled now
+    on ``example`` (a batch of the shape it will see) with weight freezing: the weights
+    become constants (folded, prepacked for oneDNN on CPU). ``mode`` is torch.compile's
+    (``"max-autotune-no-cudagraphs"``, ``"reduce-overhead"``, ...).
+
+    Compiles for ``example``'s shape; another batch shape compiles again on its first call
+    (without freezing). Raises ``RuntimeError`` saying why when compilation fails (no C++
+    compiler, an unsupported op); callers may fall back to the uncompiled copy.
+    """
+    import torch._dynamo
+    import torch._inductor.config as inductor_config
+
+    # every prepared copy is a new module instance: a new cache entry for the same code
+    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+    # dwconv_impl="shifted" (fusable with bias + GELU) measured slower than the oneDNN
+    # depthwise conv on the 2-core CPU (43 vs 33 ms, compile bf16, batch 1), so not used
+    fast = optimize_for_inference(model, dtype=dtype)
+    compiled = torch.compile(fast, mode=mode, dynamic=False, fullgraph=False)
+    # Inductor compiles lazily, on the first call: run it here, under freezing
+    with inductor_config.patch(freezing=True), torch.no_grad():
+        try:
+            compiled(example)
+            if mode == "reduce-overhead":  # CUDA graphs are recorded on a later call
+                compiled(example)
+                compiled(example)
+        except Exception as exc:  # compiler toolchain missing, unsupported op, ...
+            raise RuntimeError(f"torch.compile failed: {type(exc).__name__}: "
+                               f"{str(exc).splitlines()[0][:200] if str(exc) else ''}") from exc
+    return compiled

@@ -148,15 +148,34 @@ class MotionPlanner:
     def solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, *, pos_tol: float = 0.002,
                  theta_tol: float = np.deg2rad(2.0), min_distance: float | None = 0.01,
                  width: float | None = None) -> np.ndarray | None:
-        """iiwa angles putting G at ``X_WG_target`` (within the tolerances) near ``q_seed``,
-        or ``None`` when the solver finds none."""
+        """iiwa angles putting G at ``X_WG_target`` (within the tolerances) near ``q_seed``
+        and at least ``min_distance`` from the bins, or ``None`` when the solver finds none.
+
+        Solved first without the distance constraint (2-3x cheaper: no signed-distance
+        gradients): the answer stands when one distance query finds it clear, which is the
+        usual case (the constrained problem then has the same optimum: the constraint is
+        inactive there); otherwise the constrained problem is solved, started from it. A pose
+        out of reach without the constraint is out of reach with it (a subset), so ``None``
+        comes after one cheap solve."""
+        width = self.open_width if width is None else width
+        q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
+        if q is None or min_distance is None:
+            return q
+        if self.min_distance(q, width, max_distance=min_distance + 0.01) >= min_distance:
+            return q
+        return self._solve_ik(X_WG_target, q_seed, q, pos_tol, theta_tol, min_distance, width)
+
+    def _solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, q_guess: np.ndarray, pos_tol: float,
+                  theta_tol: float, min_distance: float | None, width: float) -> np.ndarray | None:
+        """One ``InverseKinematics`` program: G's pose within the tolerances, joint limits, the
+        fingers at ``width``, optionally the bins' distance bound; cost ``|q - q_seed|^2``,
+        started at ``q_guess``."""
         from pydrake.math import RotationMatrix
         from pydrake.multibody.inverse_kinematics import InverseKinematics
         from pydrake.solvers import Solve
 
         self.n_ik += 1
-        width = self.open_width if width is None else width
-        self.plant.SetPositions(self.plant_context, self.full_q(q_seed, width))
+        self.plant.SetPositions(self.plant_context, self.full_q(q_guess, width))
         ik = InverseKinematics(self.plant, self.plant_context, with_joint_limits=True)
         q = ik.q()
         p = np.asarray(X_WG_target[:3, 3], dtype=float)
@@ -168,9 +187,8 @@ class MotionPlanner:
         prog = ik.get_mutable_prog()
         finger = np.array([-width / 2, width / 2])
         prog.AddBoundingBoxConstraint(finger, finger, q[self.wsg_q_index])
-        q_seed_full = self.full_q(q_seed, width)
         prog.AddQuadraticErrorCost(np.eye(len(self.iiwa_q_index)), q_seed, q[self.iiwa_q_index])
-        prog.SetInitialGuess(q, q_seed_full)
+        prog.SetInitialGuess(q, self.full_q(q_guess, width))
         result = Solve(prog)
         if not result.is_success():
             return None
