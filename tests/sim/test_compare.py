@@ -63,9 +63,13 @@ def test_compare_two_scenes_writes_both_tables_on_identical_seeds(drake_models, 
     for m in ("geometric", "hybrid"):
         assert report[m]["n_episodes"] == 2 and "success_rate_graspable" in report[m] and "n_graspable" in report[m]
     assert all(r["t_detector_s"] > 0 for r in episodes if r["method"] == "hybrid")
+    # the detector is compiled once, before the first episode, and the report says so
+    assert report["detector"]["name"] == "drake-bin" and report["detector"]["backend"] in ("compile", "fast")
+    assert report["detector"]["backend"] != "compile" or report["detector"]["compile_s"] > 0
     assert all(r["t_first_render_s"] > 0 for r in episodes)
     table = (out / "compare.md").read_text()
     assert table.startswith("| per episode (mean) | geometric | hybrid |") and "start to plan" in table
+    assert "Detector drake-bin, run" in table
     assert (out / "compare.png").stat().st_size > 5000
     # a rerun resumes; one with other settings is refused
     again = subprocess.run([sys.executable, "-c", _SCRIPT, str(out)], capture_output=True, text=True, timeout=600)

@@ -43,6 +43,10 @@ def register(subparsers) -> None:
     p.add_argument("--detector", default="drake-bin",
                    help="hybrid: checkpoint path or shipped name (default drake-bin)")
     p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
+    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="hybrid: torch.compile the detector once, before the first episode (15-35 s on a "
+                        "2-core CPU, not timed in any episode; then ~1.5x faster per image, same "
+                        "outputs); --no-detector-compile skips it (default: compile)")
     p.add_argument("--margin-px", type=float, default=12.0,
                    help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
     p.add_argument("--min-region-points", type=int, default=15,
@@ -121,6 +125,9 @@ def handle(args: argparse.Namespace) -> int:
     wanted = set(plan)
     selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
     report = compare_report(selected)
+    det = proposers["hybrid"].predictor
+    report["detector"] = {"name": args.detector, "backend": getattr(det, "backend", None),
+                          "compile_s": round(getattr(det, "setup_s", 0.0), 2)}
     write_json(out / "compare.json", report)
     write_bytes_atomic(out / "compare.md", markdown_table(report) + "\n")
     plot_compare(out / "compare.png", report, selected)
@@ -201,6 +208,11 @@ def markdown_table(report: dict) -> str:
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     lines.append(f"\n{r['n_pairs']} scenes graspable for both methods (ratios over them). "
                  f"Stopping rule: {report['stopping_rule']}.")
+    det = report.get("detector")
+    if det:
+        lines.append(f"Detector {det['name']}, run {det['backend']}"
+                     + (f" (compiled once before the first episode, {det['compile_s']:.1f} s, not in any episode)."
+                        if det["backend"] == "compile" else "."))
     return "\n".join(lines)
 
 

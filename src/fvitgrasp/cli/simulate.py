@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 OBJECTS_HELP = ("003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustard_bottle, "
@@ -56,6 +57,10 @@ def register(subparsers) -> None:
                    help="hybrid: grasp detector, a checkpoint from fvitgrasp train or a shipped name "
                         "(default: drake-bin, the detector trained on this station's scenes)")
     p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
+    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="hybrid: torch.compile the detector once, before the first episode (15-35 s on a "
+                        "2-core CPU, not timed in any episode; then ~1.5x faster per image, same "
+                        "outputs); --no-detector-compile skips it (default: compile)")
     p.add_argument("--margin-px", type=float, default=12.0,
                    help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
     p.add_argument("--min-region-points", type=int, default=15,
@@ -357,8 +362,14 @@ def _proposer(args, method: str | None = None):
     from fvitgrasp.devices import check_device
 
     check_device(args.detector_device, "--detector-device")
-    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device)
+    compile_ = getattr(args, "detector_compile", False)
+    if compile_:
+        print(f"compiling the detector {args.detector} (torch.compile, once per process; "
+              "--no-detector-compile skips it) ...", file=sys.stderr, flush=True)
+    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_)
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
+    if compile_:
+        print(f"detector: {detector.backend} ({detector.setup_s:.1f} s to compile)", file=sys.stderr, flush=True)
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
     return HybridProposer(detector, settings, search=search)

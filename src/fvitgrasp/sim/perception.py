@@ -161,11 +161,15 @@ def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np
             continue
         uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
         uu, vv = uu.ravel(), vv.ravel()
-        inside = shapely.intersects_xy(shapely.Polygon(poly), uu, vv)
+        shape = shapely.Polygon(poly)
+        shapely.prepare(shape)  # many points against one polygon: index its edges once
+        inside = shapely.intersects_xy(shape, uu, vv)
         us.append(uu[inside])
         vs.append(vv[inside])
     if not us:
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    if len(us) == 1:  # one polygon's pixels are distinct and already in row-major order
+        return us[0], vs[0]
     flat = np.unique(np.concatenate(vs) * width + np.concatenate(us))
     return flat % width, flat // width
 
@@ -228,7 +232,9 @@ def view_cloud(view: BinView, settings: CloudSettings | None = None,
 
         above = np.zeros(len(p_W), dtype=bool)
         for fp in footprints_xy:
-            above |= shapely.intersects_xy(shapely.Polygon(fp), p_W[:, 0], p_W[:, 1])
+            shape = shapely.Polygon(fp)
+            shapely.prepare(shape)
+            above |= shapely.intersects_xy(shape, p_W[:, 0], p_W[:, 1])
         p_W = p_W[above]
     return cloud_from_points(p_W, view.X_WC, view.crop_lo_W, view.crop_hi_W, settings)
 
