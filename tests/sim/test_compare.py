@@ -39,6 +39,15 @@ def test_report_pairs_the_same_scenes_and_counts_graspable_ones():
     assert "Stopping rule" in table
 
 
+def test_median_ratios_are_not_moved_by_one_slow_episode():
+    geo = [_rec("geometric", "a", i, t=t) for i, t in enumerate((0.2, 0.2, 2.0))]
+    hyb = [_rec("hybrid", "a", i, t=0.1) for i in range(3)]
+    r = compare_report({"geometric": geo, "hybrid": hyb})["ratios"]
+    assert r["t_start_to_plan_s"] == pytest.approx(8.0)
+    assert r["t_start_to_plan_s_median"] == pytest.approx(2.0)
+    assert "of the medians: start to plan 2.00x" in markdown_table(compare_report({"geometric": geo, "hybrid": hyb}))
+
+
 _SCRIPT = """
 import sys
 from fvitgrasp.cli.main import main

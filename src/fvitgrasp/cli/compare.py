@@ -165,6 +165,8 @@ def compare_report(selected: dict[str, list[dict]]) -> dict:
         h = np.array([b.get(key) or 0.0 for _, b in pairs], dtype=float)
         if len(pairs) and h.mean() > 0:
             ratios[key] = float(g.mean() / h.mean())
+        if key in ("t_start_to_plan_s", "t_method_s") and len(pairs) and np.median(h) > 0:
+            ratios[f"{key}_median"] = float(np.median(g) / np.median(h))  # robust to a few slow plans
     report["ratios"] = ratios
     report["stopping_rule"] = STOPPING_RULE
     return report
@@ -206,8 +208,10 @@ def markdown_table(report: dict) -> str:
     ]
     lines = ["| per episode (mean) | geometric | hybrid | geometric / hybrid |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
-    lines.append(f"\n{r['n_pairs']} scenes graspable for both methods (ratios over them). "
-                 f"Stopping rule: {report['stopping_rule']}.")
+    lines.append(f"\n{r['n_pairs']} scenes graspable for both methods (ratios over them"
+                 + (f"; of the medians: start to plan {r['t_start_to_plan_s_median']:.2f}x, cloud + detector + "
+                    f"search {r['t_method_s_median']:.2f}x" if "t_start_to_plan_s_median" in r else "")
+                 + f"). Stopping rule: {report['stopping_rule']}.")
     det = report.get("detector")
     if det:
         lines.append(f"Detector {det['name']}, run {det['backend']}"
