@@ -31,6 +31,7 @@ import numpy as np
 from fvitgrasp.sim.scenario import Scenario
 
 KEYFRAMES = ("pregrasp", "grasp", "lift", "preplace", "place", "retreat")
+IK_INFLUENCE_DISTANCE = 0.02  # m beyond the bound at which the IK's distance constraint starts
 
 
 @dataclass
@@ -152,16 +153,18 @@ class MotionPlanner:
         and at least ``min_distance`` from the bins, or ``None`` when the solver finds none.
 
         Solved first without the distance constraint (2-3x cheaper: no signed-distance
-        gradients): the answer stands when one distance query finds it clear, which is the
-        usual case (the constrained problem then has the same optimum: the constraint is
-        inactive there); otherwise the constrained problem is solved, started from it. A pose
-        out of reach without the constraint is out of reach with it (a subset), so ``None``
-        comes after one cheap solve."""
+        gradients): the answer stands when one distance query finds every pair at least
+        ``min_distance`` plus the constraint's influence distance apart -- there Drake's
+        constraint (a smoothed max of penalties over the pairs closer than that) is exactly
+        zero with zero gradient, so the constrained problem has the same optimum; otherwise the
+        constrained problem is solved, started from it. A pose out of reach without the
+        constraint is out of reach with it (a subset), so ``None`` comes after one cheap solve."""
         width = self.open_width if width is None else width
         q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
         if q is None or min_distance is None:
             return q
-        if self.min_distance(q, width, max_distance=min_distance + 0.01) >= min_distance:
+        clear = min_distance + IK_INFLUENCE_DISTANCE
+        if self.min_distance(q, width, max_distance=clear + 0.01) >= clear:
             return q
         return self._solve_ik(X_WG_target, q_seed, q, pos_tol, theta_tol, min_distance, width)
 
@@ -183,7 +186,7 @@ class MotionPlanner:
         ik.AddOrientationConstraint(self.plant.world_frame(), RotationMatrix(X_WG_target[:3, :3]),
                                     self.G, RotationMatrix(), theta_tol)
         if min_distance is not None:
-            ik.AddMinimumDistanceLowerBoundConstraint(min_distance, 0.02)
+            ik.AddMinimumDistanceLowerBoundConstraint(min_distance, IK_INFLUENCE_DISTANCE)
         prog = ik.get_mutable_prog()
         finger = np.array([-width / 2, width / 2])
         prog.AddBoundingBoxConstraint(finger, finger, q[self.wsg_q_index])
