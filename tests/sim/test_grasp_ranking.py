@@ -95,6 +95,40 @@ def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_mod
     assert np.isnan(first.clearance).sum() > 0  # the rest were never checked
 
 
+def test_candidates_whose_pads_close_above_the_object_are_dropped(drake_models, monkeypatch):
+    """A sugar box lying flat (seed 2005 of the whole-bin drops): all 8 candidates the search
+    passed were straight-down grasps whose pads ended at the box's top face (under 1 mm of
+    pad below it), and the fingers closed on nothing, three times. Such candidates are
+    dropped; here the sampler is made to offer one like them and one that reaches down."""
+    import fvitgrasp.sim.grasping as grasping
+    from fvitgrasp.geometry.antipodal import AntipodalGrasps
+    from fvitgrasp.sim.grasping import GraspSearchSettings, GripperCollisionChecker, grip_depth, search_grasps
+
+    scenario = Scenario("004_sugar_box", 0)
+    bin1 = scenario.bins[0]
+    top_z = bin1.X_WB()[2, 3] + bin1.floor_height + 0.043
+    cloud = _box_cloud(size=(0.084, 0.17, 0.043), centre=bin1.X_WB()[:3, 3] + [0.0, 0.0, bin1.floor_height + 0.0215])
+    normals = np.tile([0.0, 0.0, 1.0], (len(cloud), 1))
+    c = cloud.mean(axis=0)
+    # pads' middle 9.7 mm above the top: 0.8 mm of pad below it (as found); and 2 cm into it
+    shallow = _top_down([c[0], c[1], top_z + 0.0097])
+    deep = _top_down([c[0], c[1], top_z - 0.02])
+    X = np.stack([shallow, deep])
+    offered = AntipodalGrasps(X, np.ones(2), np.ones(2), np.ones(2), np.zeros(2), np.full(2, 0.084),
+                              np.full(2, 10), np.zeros(2, int), np.zeros(2), np.zeros(2), np.ones(2, bool), 2)
+    monkeypatch.setattr(grasping, "sample_antipodal_grasps", lambda *a, **k: offered)
+    overlap = grip_depth(X, cloud, WSG_50) + WSG_50.contact_length / 2
+    np.testing.assert_allclose(overlap, [0.0008, 0.0305], atol=1e-4)
+    checker = GripperCollisionChecker(scenario)
+    kept = {}
+    for name, settings in (("unfiltered", GraspSearchSettings(min_pad_overlap=-np.inf)), ("default", None)):
+        found = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                              settings=settings)
+        kept[name] = sorted({round(float(z), 4) for z in found.X_WG[:, 2, 3]})  # (side and top calls)
+    assert len(kept["unfiltered"]) == 2  # both clear the bins: only the new rule tells them apart
+    assert kept["default"] == [round(float(deep[2, 3]), 4)]
+
+
 def test_grip_depth_tells_a_pinch_on_the_top_edge_from_a_grip_down_the_sides():
     from fvitgrasp.sim.grasping import grip_depth
 
@@ -143,6 +177,7 @@ def test_synthetic_labels_keep_the_search_the_shipped_data_was_made_with():
     assert LABEL_SEARCH.max_feasible is None and LABEL_SEARCH.seeds_per_point is None
     assert (LABEL_SEARCH.n_seeds, LABEL_SEARCH.n_top_seeds, LABEL_SEARCH.clearance) == (120, 0, 0.003)
     assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0
+    assert LABEL_SEARCH.min_pad_overlap == -np.inf  # the pad-overlap filter came after that data
 
 
 def test_a_re_pick_skips_grasps_like_the_one_that_failed():

@@ -53,6 +53,8 @@ class GraspSearchSettings:
     width_margin: float = 0.03         # free opening (m) wanted beside the object ...
     width_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
     min_grip_depth: float = 0.015     # pads' middle this far below the object's top between them
+    min_pad_overlap: float = 0.005     # m of the pads that must reach below that top (else dropped:
+                                       # pads that close above the object catch nothing)
     depth_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
     axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
                                        # horizontal closing axis and the preferred one
@@ -175,6 +177,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
       seed_max_normal_z``): a seed's normal becomes the closing axis, so an upward normal
       (the top face of an object on the floor) can only give a sideways approach with one
       finger under the object, which is never feasible in a bin.
+    * Candidates whose pads reach less than ``min_pad_overlap`` below the highest point
+      between the fingers are dropped: they close above the object (straight-down grasps on
+      a flat box's top face whose fingertips end at that face caught nothing).
     * Candidates whose pads reach less than ``min_grip_depth`` below the object's top
       between the fingers (:func:`grip_depth`) pay ``depth_weight`` per cm short.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
@@ -226,11 +231,13 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     rank_score = grasps.score - s.com_weight * arm / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
         - s.width_weight * np.maximum(0.0, s.width_margin - (gripper.pad_gap() - grasps.width)) / 0.01
-    rank_score = rank_score - s.depth_weight * np.maximum(
-        0.0, s.min_grip_depth - grip_depth(grasps.X_WG, p_W, gripper)) / 0.01
+    depth_below_top = grip_depth(grasps.X_WG, p_W, gripper)
+    rank_score = rank_score - s.depth_weight * np.maximum(0.0, s.min_grip_depth - depth_below_top) / 0.01
+    # how much of the pads' length reaches below the highest point between the fingers
+    pad_overlap = depth_below_top + gripper.contact_length / 2
     if closing_axis_W is not None:
         rank_score = rank_score - s.axis_weight * axis_misalignment(grasps.X_WG, closing_axis_W)
-    candidates = np.flatnonzero(grasps.top_down >= s.min_top_down)
+    candidates = np.flatnonzero((grasps.top_down >= s.min_top_down) & (pad_overlap >= s.min_pad_overlap))
     candidates = candidates[np.argsort(-rank_score[candidates], kind="stable")]
     feasible = np.zeros(K, dtype=bool)
     clearance = np.full(K, -np.inf)
@@ -258,8 +265,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]
     reason = ""
     if not feasible.any():
-        reason = (f"all {K} antipodal grasps collide with the bins, approach from below or "
-                  f"hold only one visible face "
+        reason = (f"all {K} antipodal grasps collide with the bins, approach from below, "
+                  f"close above the object or hold only one visible face "
                   f"({grasps.summary()})")
     return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
 

@@ -174,7 +174,7 @@ class SceneLabels:
 #: upward-face seeds, 3 mm clearance, no depth or axis terms), so the documented commands
 #: remake that data draw for draw while the episodes' search moves on.
 LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
-                                   depth_weight=0.0, axis_weight=0.0)
+                                   depth_weight=0.0, axis_weight=0.0, min_pad_overlap=-np.inf)
 
 
 def jaw_corners_W(X_WG: np.ndarray, width: np.ndarray, gripper: GripperSpec = WSG_50,
