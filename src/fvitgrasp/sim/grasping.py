@@ -53,9 +53,9 @@ class GraspSearchSettings:
     width_margin: float = 0.03         # free opening (m) wanted beside the object ...
     width_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
     min_grip_depth: float = 0.015     # pads' middle this far below the object's top between them
+    depth_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
     min_pad_overlap: float = 0.005     # m of the pads that must reach below that top (else dropped:
                                        # pads that close above the object catch nothing)
-    depth_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
     axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
                                        # horizontal closing axis and the preferred one
     max_feasible: int | None = 8       # stop checking once this many, best ranked, passed
