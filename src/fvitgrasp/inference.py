@@ -65,7 +65,8 @@ class GraspDetector:
     With ``compile`` that copy is also compiled by ``torch.compile`` (frozen weights,
     :func:`fvitgrasp.models.fast.compile_for_inference`) for one image at a time, here and
     now: 15-35 s once per process on this project's 2-core CPU (less with Inductor's disk
-    cache warm), then about 3.5x faster per image with the same outputs to ~1e-7. Meant for
+    cache warm), then about 1.5x faster per image (the shipped ``drake-bin``: forward ~12
+    instead of ~20 ms here), with the same outputs to ~1e-7. Meant for
     a process that predicts many images one by one (a station's episodes). Where it cannot
     compile (no C++ compiler), it warns and runs the uncompiled copy; ``backend`` says
     which runs (``"eager"``, ``"fast"`` or ``"compile"``) and ``setup_s`` how long the

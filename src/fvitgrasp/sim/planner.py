@@ -157,8 +157,9 @@ class MotionPlanner:
         ``min_distance`` plus the constraint's influence distance apart -- there Drake's
         constraint (a smoothed max of penalties over the pairs closer than that) is exactly
         zero with zero gradient, so the constrained problem has the same optimum; otherwise the
-        constrained problem is solved, started from it. A pose out of reach without the
-        constraint is out of reach with it (a subset), so ``None`` comes after one cheap solve."""
+        constrained problem is solved, started from it. When the unconstrained solve finds
+        nothing, the constrained one (whose feasible set is a subset) is not tried: an
+        unreachable candidate costs one cheap solve."""
         width = self.open_width if width is None else width
         q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
         if q is None or min_distance is None:
