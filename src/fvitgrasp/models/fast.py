@@ -24,9 +24,9 @@ within 1e-4 by tests):
 
 :func:`compile_for_inference` adds ``torch.compile`` (Inductor) on top, with frozen
 weights: on this project's 2-core CPU the shipped ``drake-bin`` detector (``fvit_grasp_xs``
-at 256 px, batch 1) ran 12-13 ms per forward instead of ~20 ms on its channels-last input
-(``fvitgrasp benchmark``'s NCHW random input: 13 vs 47 ms), the same outputs to ~3e-7,
-after a compilation of 15-35 s (faster with Inductor's on-disk cache warm).
+at 256 px, batch 1) ran 12-13 ms per forward instead of ~20 ms uncompiled, the same
+outputs to ~3e-7, after a compilation of 15-35 s (faster with Inductor's on-disk cache
+warm); see docs/models.md.
 """
 
 from __future__ import annotations
