@@ -362,7 +362,7 @@ def _proposer(args, method: str | None = None):
     from fvitgrasp.devices import check_device
 
     check_device(args.detector_device, "--detector-device")
-    compile_ = getattr(args, "detector_compile", False)
+    compile_ = args.detector_compile
     if compile_:
         print(f"compiling the detector {args.detector} (torch.compile, once per process; "
               "--no-detector-compile skips it) ...", file=sys.stderr, flush=True)

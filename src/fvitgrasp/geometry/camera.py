@@ -30,6 +30,7 @@ __all__ = [
     "transform_points",
     "invert_pose",
     "points_in_image_polygon",
+    "points_in_polygon",
     "region_world_box",
     "column_polygon",
 ]
@@ -188,6 +189,15 @@ def invert_pose(X_AB: np.ndarray) -> np.ndarray:
     return X_BA
 
 
+def points_in_polygon(polygon_xy: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Mask of the 2-D points ``(x, y)`` inside the simple polygon ``polygon_xy`` (M, 2);
+    points on the boundary count as inside. The polygon is prepared once (its edges
+    indexed), which pays off for the many points of an image region."""
+    shape = shapely.Polygon(np.asarray(polygon_xy, dtype=float))
+    shapely.prepare(shape)
+    return shapely.intersects_xy(shape, x, y)
+
+
 def points_in_image_polygon(
     p_W: np.ndarray, polygon_uv: np.ndarray, intrinsics: CameraIntrinsics, X_WC: np.ndarray
 ) -> np.ndarray:
@@ -203,8 +213,7 @@ def points_in_image_polygon(
     uv = project(transform_points(invert_pose(X_WC), p_W), intrinsics)
     inside = np.zeros(len(p_W), dtype=bool)
     ok = np.isfinite(uv).all(axis=1)
-    # shapely's vectorised point-in-polygon (points on the boundary count as inside)
-    inside[ok] = shapely.intersects_xy(shapely.Polygon(polygon), uv[ok, 0], uv[ok, 1])
+    inside[ok] = points_in_polygon(polygon, uv[ok, 0], uv[ok, 1])
     return inside
 
 

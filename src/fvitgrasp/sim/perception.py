@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fvitgrasp.geometry.camera import (CameraIntrinsics, backproject, column_polygon, depth_to_points_C,
-                                      transform_points)
+                                      points_in_polygon, transform_points)
 from fvitgrasp.geometry.pointcloud import crop_box, estimate_normals, voxel_downsample
 from fvitgrasp.sim.scenario import BinSpec, CameraSpec
 
@@ -148,8 +148,6 @@ def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np
     """Pixel coordinates ``(u, v)`` (int arrays) of the image pixels whose centres fall inside
     any of ``polygons_uv`` (each (M, 2), e.g. a grown grasp rectangle), clipped to the image.
     Only each polygon's bounding box is visited, so the cost follows the region's size."""
-    import shapely
-
     us, vs = [], []
     for poly in polygons_uv:
         poly = np.asarray(poly, dtype=float)
@@ -161,9 +159,7 @@ def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np
             continue
         uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
         uu, vv = uu.ravel(), vv.ravel()
-        shape = shapely.Polygon(poly)
-        shapely.prepare(shape)  # many points against one polygon: index its edges once
-        inside = shapely.intersects_xy(shape, uu, vv)
+        inside = points_in_polygon(poly, uu, vv)
         us.append(uu[inside])
         vs.append(vv[inside])
     if not us:
@@ -228,13 +224,9 @@ def view_cloud(view: BinView, settings: CloudSettings | None = None,
     ok = valid_depth(view, z)
     p_W = transform_points(view.X_WC, backproject(u[ok], v[ok], z[ok], view.intrinsics))
     if footprints_xy is not None:
-        import shapely
-
         above = np.zeros(len(p_W), dtype=bool)
         for fp in footprints_xy:
-            shape = shapely.Polygon(fp)
-            shapely.prepare(shape)
-            above |= shapely.intersects_xy(shape, p_W[:, 0], p_W[:, 1])
+            above |= points_in_polygon(fp, p_W[:, 0], p_W[:, 1])
         p_W = p_W[above]
     return cloud_from_points(p_W, view.X_WC, view.crop_lo_W, view.crop_hi_W, settings)
 
