@@ -63,6 +63,10 @@ def register(subparsers) -> None:
     g.add_argument("--pretrained", default=None, metavar="PATH",
                    help="official LITv2 ImageNet checkpoint (litv2_s.pth) to initialise the "
                    "backbone (default: train from scratch)")
+    g.add_argument("--init", default=None, metavar="CKPT",
+                   help="fvitgrasp checkpoint (a .safetensors path or a shipped name such as drake-bin) "
+                   "whose weights start the run, to fine-tune it; it must have this run's --model, "
+                   "--head and --img-size (default: none)")
     g.add_argument("--deform-impl", choices=("gather", "torchvision"), default=defaults.deform_impl,
                    help="deformable token merging: gather (grid_sample + matmul, exact, ~2x faster to "
                    f"train on a CPU) or torchvision's deform_conv2d (default: {defaults.deform_impl})")
@@ -83,6 +87,9 @@ def register(subparsers) -> None:
     g.add_argument("--object-ids", default=None, metavar="PATH",
                    help="Cornell object-id table for --split object (default: contiguous "
                    "blocks of scenes stand in for objects)")
+    g.add_argument("--skip-ungraspable", action="store_true",
+                   help="leave out (of training and validation) the scenes a synthetic dataset's "
+                   "manifest marks graspable: false, e.g. a cracker box lying flat (default: keep them)")
     g.add_argument("--positive", choices=POSITIVE_MODES, default=defaults.positive,
                    help="which positive rectangle the loss uses: a random one per image per epoch "
                    "(Cornell protocol), the one nearest to the prediction (scenes with many valid "
@@ -156,11 +163,13 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         split_seed=args.split_seed,
         val_fraction=args.val_fraction,
         object_ids=args.object_ids,
+        skip_ungraspable=args.skip_ungraspable,
         positive=args.positive,
         augment=AugmentConfig(enabled=not args.no_augment, colour_jitter=args.colour_jitter),
         img_size=args.img_size,
         crop_size=args.crop_size,
         pretrained=args.pretrained,
+        init=args.init,
         deform_impl=args.deform_impl,
         epochs=epochs,
         max_steps=args.max_steps,

@@ -33,6 +33,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from fvitgrasp.atomic import write_json_atomic
+from fvitgrasp.data.manifest import scene_info
 from fvitgrasp.geometry.metric import (
     DEFAULT_ANGLE_DEG,
     DEFAULT_IOU,
@@ -70,21 +71,6 @@ def centre_on_object(pred, mask: np.ndarray) -> bool:
     H, W = mask.shape
     u, v = (int(round(c)) for c in np.asarray(pred.array[0, :2], dtype=float))
     return bool(0 <= u < W and 0 <= v < H and mask[v, u])
-
-
-def _scene_objects(dataset_root: Path) -> dict[str, dict]:
-    """{scene id: {"object", "graspable"?}} from a synthetic dataset's manifest (empty without one)."""
-    import json
-
-    path = Path(dataset_root) / "manifest.json"
-    if not path.is_file():
-        return {}
-    try:
-        scenes = json.loads(path.read_text()).get("scenes", {})
-    except (json.JSONDecodeError, AttributeError) as exc:
-        raise ValueError(f"{path}: not a synthetic dataset manifest ({exc})") from None
-    return {stem: {k: info[k] for k in ("object", "graspable") if k in info}
-            for stem, info in scenes.items() if isinstance(info, dict) and "object" in info}
 
 
 def domain_summary(images: list[dict[str, Any]]) -> dict[str, Any]:
@@ -267,7 +253,7 @@ def evaluate(
         elif recorded:
             missing_table = recorded
     dataset = CornellDataset(dataset_root, object_ids_path=object_ids)
-    scene_objects = _scene_objects(Path(dataset_root))
+    scene_objects = scene_info(Path(dataset_root))
     report_warnings: list[str] = []
     if missing_table is not None:
         report_warnings.append(

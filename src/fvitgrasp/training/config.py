@@ -53,6 +53,9 @@ class TrainConfig:
     # the test fold is never seen during training, not even for selection. 0: no validation.
     val_fraction: float = 0.1
     object_ids: str | None = None  # Cornell object-id table for object-wise splits
+    # leave out the scenes a synthetic dataset's manifest marks ``graspable: false`` (their
+    # labels are the geometric search's best guesses on an object no two-finger grasp holds)
+    skip_ungraspable: bool = False
     # "random" (Cornell protocol: one random positive per image per epoch), "nearest" (the
     # loss is taken against the positive nearest to the prediction: for scenes with many
     # valid grasps, e.g. a can's full circle of angles), or "first" (debugging / overfit)
@@ -62,6 +65,9 @@ class TrainConfig:
     img_size: int = 224
     crop_size: int = 360
     pretrained: str | None = None
+    # a project checkpoint (path or shipped name, e.g. "drake-bin") whose weights start the
+    # run: fine-tuning; its model, head and input size must be this run's
+    init: str | None = None
     # LITv2's deformable token merging: "gather" (bilinear grid_sample + matmul, exact, about
     # twice as fast to train on a CPU) or "torchvision" (its deform_conv2d kernel)
     deform_impl: str = "gather"
@@ -108,6 +114,8 @@ class TrainConfig:
             (0 <= self.fold < self.folds, f"fold must be in [0, {self.folds}), found {self.fold}"),
             (self.img_size > 0 and self.img_size % 32 == 0,
              f"img_size must be a positive multiple of 32, found {self.img_size}"),
+            (not (self.init and self.pretrained),
+             "give init (a whole fvitgrasp model) or pretrained (an ImageNet backbone), not both"),
             (self.crop_size > 0, f"crop_size must be positive, found {self.crop_size}"),
             (self.batch_size > 0, f"batch_size must be positive, found {self.batch_size}"),
             (self.lr > 0, f"lr must be positive, found {self.lr}"),

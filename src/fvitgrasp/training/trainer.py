@@ -70,6 +70,40 @@ def init_output_bias(model, dataset, indices, geometry, head_type: str) -> None:
         last.bias.copy_(mean.to(last.bias.device))
 
 
+def init_from_checkpoint(model, name_or_path: str) -> None:
+    """Start ``model`` from a project checkpoint (a path or a shipped name such as
+    ``drake-bin``): fine-tuning. A checkpoint of another model, head or input size is refused
+    with the fields that differ, before any weight is copied."""
+    from fvitgrasp.models.checkpoint_io import load_weights_into, read_sidecar
+    from fvitgrasp.pretrained import resolve_checkpoint
+
+    path = resolve_checkpoint(name_or_path)
+    saved, _, _ = read_sidecar(path)
+    mine = model.config.to_dict()
+    theirs = saved.to_dict()
+    differ = [k for k in mine if k in theirs and mine[k] != theirs[k]]
+    if differ:
+        raise ValueError(f"--init {name_or_path}: {path} holds another model ("
+                         + ", ".join(f"{k} {theirs[k]!r} there, {mine[k]!r} here" for k in differ)
+                         + "); train with its --model, --head and --img-size")
+    load_weights_into(model, path)
+
+
+def drop_ungraspable(dataset, indices):
+    """``indices`` less the scenes the dataset's manifest marks ``graspable: false``; a
+    dataset without a manifest (Cornell) says nothing either way and is refused."""
+    import numpy as np
+
+    from fvitgrasp.data.manifest import scene_info, ungraspable_scene_ids
+
+    if not scene_info(dataset.root):
+        raise ValueError(f"--skip-ungraspable: {dataset.root} has no synthetic-dataset manifest.json "
+                         "saying which scenes are graspable")
+    skip = ungraspable_scene_ids(dataset.root)
+    keep = [int(i) for i in indices if dataset[int(i)].scene_id not in skip]
+    return np.asarray(keep, dtype=np.int64)
+
+
 def _image_size(path) -> tuple[int, int]:
     from PIL import Image
 
@@ -159,7 +193,7 @@ def check_checkpoint_fits(module, path: Path) -> None:
 
 # settings a resumed run must share with the run it continues (they decide its data and model)
 RESUME_FIXED = ("dataset", "split", "fold", "folds", "split_seed", "val_fraction", "object_ids",
-                "model", "head", "img_size", "crop_size", "positive")
+                "skip_ungraspable", "model", "head", "img_size", "crop_size", "positive")
 
 
 def check_resume_settings(out_dir: Path, config: TrainConfig) -> None:
@@ -241,6 +275,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     train_idx, test_idx = split_indices(
         cornell, config.split, config.fold, config.folds, config.split_seed
     )
+    if config.skip_ungraspable:
+        train_idx = drop_ungraspable(cornell, train_idx)
     # The test fold is never seen here: validation (and so best.safetensors) uses a part
     # carved out of the training folds.
     fit_idx, val_idx = validation_split(
@@ -269,7 +305,9 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         pretrained=None if resume_path else config.pretrained,
         deform_impl=config.deform_impl,
     )
-    if resume_path is None:
+    if resume_path is None and config.init:
+        init_from_checkpoint(module.model, config.init)
+    elif resume_path is None:
         init_output_bias(module.model, cornell, fit_idx, geometry, config.head)
     else:
         check_checkpoint_fits(module, resume_path)
