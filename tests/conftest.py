@@ -12,6 +12,15 @@ from pathlib import Path
 
 import pytest
 
+# torch's compile stack (triton, with its own LLVM) must be loaded before VTK's software
+# renderer first renders in this process: in the other order (a Drake episode, then a test
+# whose Lightning training imports triton) the process segfaults. Test files run in any
+# order, so it is loaded here, first.
+try:
+    import triton  # noqa: F401
+except ImportError:  # a torch build without triton: nothing to clash with
+    pass
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DIR = Path(os.environ.get("FVITGRASP_SHARED_DIR", REPO_ROOT.parent / "shared"))
 
