@@ -1,10 +1,12 @@
 """Draw a training run's validation accuracy against training wall time (docs figure).
 
     python docs/figures/learning_curve.py runs/drake_bin/logs/version_0/metrics.csv out.png \
-        [--seconds-per-step S]
+        [--seconds-per-step S] [--then runs/drake_bin_ft/logs/version_0/metrics.csv ...]
 
 Time comes from the run's ``time/train_s_at_val`` column (logged by fvitgrasp.training since
 TrainingClock); a run without it is drawn against ``step x --seconds-per-step`` (its mean).
+``--then`` appends later stages (a fine-tuning run started with ``train --init``) after the
+first one's last time, each in its own colour, with a line where it starts.
 """
 
 from __future__ import annotations
@@ -24,9 +26,36 @@ def main() -> None:
     p.add_argument("out")
     p.add_argument("--seconds-per-step", type=float, default=None)
     p.add_argument("--title", default="")
+    p.add_argument("--then", nargs="*", default=[], metavar="METRICS",
+                   help="metrics.csv of later stages, drawn after this one")
+    p.add_argument("--labels", nargs="*", default=[], help="one label per stage")
     args = p.parse_args()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    offset = 0.0
+    for k, path in enumerate([args.metrics, *args.then]):
+        steps, acc, iou, minutes = read_stage(path, args.seconds_per_step)
+        minutes = [offset + m for m in minutes]
+        label = args.labels[k] if k < len(args.labels) else f"stage {k + 1}"
+        tag = f"{label}: " if args.then else ""
+        if k:
+            ax.axvline(offset, color="grey", lw=0.8, ls=":")
+        ax.plot(minutes, acc, "o-", ms=3, color=f"C{2 * k}", label=f"{tag}rectangle-metric accuracy")
+        ax.plot(minutes, iou, "s--", ms=3, color=f"C{2 * k + 1}", label=f"{tag}mean best IoU")
+        offset = minutes[-1]
+    ax.set_xlabel("training wall time (min)")
+    ax.set_ylabel("validation")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(args.title or f"final: accuracy {acc[-1]:.3f} at step {steps[-1]}")
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=110)
+
+
+def read_stage(path: str, seconds_per_step: float | None):
+    """(steps, accuracy, best IoU, minutes) of one run's validation rows."""
     steps, acc, iou, times = [], [], [], []
-    with open(args.metrics) as f:
+    with open(path) as f:
         for row in csv.DictReader(f):
             if row.get("val/accuracy"):
                 steps.append(int(row["step"]))
@@ -34,22 +63,13 @@ def main() -> None:
                 iou.append(float(row["val/best_iou"]))
                 t = row.get("time/train_s_at_val")
                 times.append(float(t) if t else None)
+    if not steps:
+        raise SystemExit(f"{path}: no validation rows (val/accuracy) in this log")
     if any(t is None for t in times):
-        if args.seconds_per_step is None:
-            raise SystemExit("the run logged no time/train_s_at_val: pass --seconds-per-step")
-        times = [s * args.seconds_per_step for s in steps]
-    minutes = [t / 60 for t in times]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(minutes, acc, "o-", ms=3, label="rectangle-metric accuracy")
-    ax.plot(minutes, iou, "s--", ms=3, label="mean best IoU")
-    ax.set_xlabel("training wall time (min)")
-    ax.set_ylabel("validation")
-    ax.set_ylim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    ax.set_title(args.title or f"final: accuracy {acc[-1]:.3f} at step {steps[-1]}")
-    fig.tight_layout()
-    fig.savefig(args.out, dpi=110)
+        if seconds_per_step is None:
+            raise SystemExit(f"{path}: the run logged no time/train_s_at_val: pass --seconds-per-step")
+        times = [s * seconds_per_step for s in steps]
+    return steps, acc, iou, [t / 60 for t in times]
 
 
 if __name__ == "__main__":
