@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.sim
@@ -114,11 +115,20 @@ def _whole_bin_hybrid_episode(obj: str, seed: int, rect):
 
 
 @pytest.mark.slow
-def test_a_hybrid_re_pick_searches_the_whole_bin(drake_models):
+def test_a_hybrid_re_pick_searches_the_whole_bin(drake_models, monkeypatch):
     """A gelatin box in a corner; the rectangle (the first shipped detector's) covers part of
     it, and every candidate of that region slipped: three picks from the same region ended
-    "after 3 pick attempts: object ended in bin1". A re-pick now searches the whole bin."""
-    rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, [418.21, 323.3, -0.76, 60.83, 14.42])
+    "after 3 pick attempts: object ended in bin1". A re-pick now searches the whole bin.
+    Since the region's search also keeps the gripper off the look's points of the rest of
+    the box, the first pick holds; with that check blinded the region's pick slips again,
+    and the re-pick must come from the whole bin."""
+    import fvitgrasp.sim.grasping as grasping
+
+    rect = [418.21, 323.3, -0.76, 60.83, 14.42]
+    rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, rect)
+    assert rec.success and rec.n_attempts == 1, rec.reason
+    monkeypatch.setattr(grasping, "gripper_hits_points", lambda X_WG, *a, **k: np.zeros(len(X_WG), bool))
+    rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, rect)
     assert rec.success, rec.reason
     assert rec.n_attempts == 2
     assert [p["fallback"] for p in rec.proposals] == ["", "re-pick after a grasp that did not hold"]

@@ -192,3 +192,39 @@ def test_a_re_pick_skips_grasps_like_the_one_that_failed():
     assert repeats_a_failure(flipped, [failed]) and repeats_a_failure(nearby, [failed])
     assert not repeats_a_failure(turned, [failed]) and not repeats_a_failure(beside, [failed])
     assert not repeats_a_failure(failed, [])
+
+
+def test_a_finger_landing_on_the_object_beyond_a_cropped_cloud_is_dropped(drake_models, monkeypatch):
+    """A gelatin box lying flat (seed 2003 of the whole-bin drops): the detected region held a
+    strip of its top face off the box's middle, the search centred a grasp on that strip, and
+    a finger came down on the box's top outside the region (the box flipped). The look's
+    sparse points of the whole object (``context_W``) rule such candidates out."""
+    import fvitgrasp.sim.grasping as grasping
+    from fvitgrasp.geometry.antipodal import AntipodalGrasps
+    from fvitgrasp.sim.grasping import GripperCollisionChecker, gripper_hits_points, search_grasps
+
+    scenario = Scenario("009_gelatin_box", 0)
+    bin1 = scenario.bins[0]
+    top_z = bin1.X_WB()[2, 3] + bin1.floor_height + 0.027
+    centre = bin1.X_WB()[:3, 3] + [0.0, 0.0, bin1.floor_height + 0.0135]
+    box = _box_cloud(size=(0.073, 0.089, 0.027), centre=centre, step=0.003)
+    strip = box[np.abs(box[:, 1] - centre[1] - 0.027) < 0.012]  # the region: a band off the middle
+    middle = [centre[0], centre[1] + 0.027, top_z - 0.008]
+    along = _top_down(middle, closing_W=(0.0, 1.0, 0.0))  # its -y finger comes down on the box
+    across = _top_down(middle, closing_W=(1.0, 0.0, 0.0))
+    X = np.stack([along, across])
+    approach = scenario.gripper.pregrasp_distance
+    assert gripper_hits_points(X, box, WSG_50, approach).tolist() == [True, False]
+    assert gripper_hits_points(X, strip, WSG_50, approach).tolist() == [False, False]  # blind to it
+    offered = AntipodalGrasps(X, np.ones(2), np.ones(2), np.ones(2), np.zeros(2), np.full(2, 0.024),
+                              np.full(2, 10), np.zeros(2, int), np.zeros(2), np.zeros(2), np.ones(2, bool), 2)
+    monkeypatch.setattr(grasping, "sample_antipodal_grasps", lambda *a, **k: offered)
+    normals = np.tile([0.0, 0.0, 1.0], (len(strip), 1))
+    checker = GripperCollisionChecker(scenario)
+    kept = {}
+    for name, context in (("region only", None), ("with the look's points", box)):
+        found = search_grasps(strip, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                              context_W=context)
+        kept[name] = {round(float(a), 3) for a in found.X_WG[:, 1, 0]}  # x_G's y component
+    assert kept["region only"] == {0.0, 1.0}
+    assert kept["with the look's points"] == {0.0}

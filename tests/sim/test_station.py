@@ -150,3 +150,35 @@ def test_ik_keeps_the_distance_bound_when_the_unconstrained_answer_is_too_close(
     clear[2, 3] += 0.1  # above the rim: the cheap answer stands
     n0 = planner.n_ik
     assert planner.solve_ik(clear, home, min_distance=0.01) is not None and planner.n_ik - n0 == 1
+
+
+def test_no_keyframe_leaves_the_arm_on_a_bin_rim(drake_models, scenario, monkeypatch):
+    """A grasp beside the wall (gelatin box, seed 2003): the IK's 0.5 mm bound at the grasp,
+    meant for the fingers reaching down beside the object, also let the wrist stop 0.5 mm
+    above the rim; tracking the plan, link 7 landed on the rim (31 N) and the fingers closed
+    2 cm above the box. Every keyframe keeps the arm's links ARM_CLEARANCE from the bins."""
+    import fvitgrasp.sim.planner as planner_module
+    from fvitgrasp.sim.planner import ARM_CLEARANCE, MotionPlanner
+
+    x = np.array([0.285, -0.958, -0.015])
+    y = np.array([-0.004, 0.014, -1.0])
+    y /= np.linalg.norm(y)
+    x -= (x @ y) * y
+    x /= np.linalg.norm(x)
+    X = np.eye(4)
+    X[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    X[:3, 3] = [0.7123, -0.1692, 0.1438]
+    planner = MotionPlanner(scenario)
+    home = np.array(scenario.iiwa_home)
+    names = [b.name for b in scenario.bins]
+    monkeypatch.setattr(planner_module, "ARM_CLEARANCE", 0.0)
+    before = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.35)
+    assert before.success and planner.arm_distance(before.keyframes["grasp"]) < 0.002  # as found
+    monkeypatch.undo()
+    plan = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.35)
+    if plan.success:
+        for name, q in plan.keyframes.items():
+            width = 0.0 if name in ("lift", "preplace", "place") else None
+            assert planner.arm_distance(q, width) >= ARM_CLEARANCE, name
+    else:
+        assert "the arm comes within 5 mm of a bin" in plan.reason

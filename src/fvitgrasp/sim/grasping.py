@@ -158,7 +158,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
                   settings: GraspSearchSettings | None = None, gripper: GripperSpec = WSG_50,
                   seed_mask: np.ndarray | None = None,
                   closing_axis_W: np.ndarray | None = None,
-                  object_centre_W: np.ndarray | None = None) -> GraspSearchResult:
+                  object_centre_W: np.ndarray | None = None,
+                  context_W: np.ndarray | None = None) -> GraspSearchResult:
     """Antipodal candidates on the cloud of ``bin_name``, checked against the bins by Drake.
 
     ``seed_mask`` (N,) restricts where grasps are seeded (the hybrid method's predicted
@@ -169,7 +170,10 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     across a diagonal has its far corners under the fingers, where one camera cannot see.
     ``object_centre_W`` stands in for the centre of mass in the lever-arm term (default: the
     cloud's centroid; a cloud that is only a part of the object, a detected region, needs the
-    whole object's).
+    whole object's). ``context_W`` (M, 3) are further seen points, outside the searched cloud,
+    that the open gripper must not touch on its approach (:func:`gripper_hits_points`): a
+    cloud cropped to a detected region knows nothing of the object beyond it, where a finger
+    coming down beside the region can land on the object's top instead of beside it.
 
     Choices made here, on top of the sampler:
 
@@ -251,6 +255,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         idx = candidates[start:start + step]
         checked[idx] = True
         idx = idx[closing_extent(grasps.X_WG[idx], p_W, gripper) >= s.min_width]
+        if context_W is not None and len(context_W) and len(idx):
+            idx = idx[~gripper_hits_points(grasps.X_WG[idx], context_W, gripper,
+                                           scenario.gripper.pregrasp_distance)]
         if len(idx):
             X = grasps.X_WG[idx]
             X_pre = X.copy()
@@ -320,6 +327,21 @@ def axis_misalignment(X_WG: np.ndarray, axis_W: np.ndarray) -> np.ndarray:
     out = np.ones(len(X_WG))
     out[ok] = np.abs(x[ok, 0] * a[1] - x[ok, 1] * a[0]) / norm[ok]
     return out
+
+
+def gripper_hits_points(X_WG: np.ndarray, points_W: np.ndarray, gripper: GripperSpec,
+                        approach_distance: float = 0.0) -> np.ndarray:
+    """(K,) whether any of ``points_W`` lies inside the fully open gripper's palm or finger
+    boxes at each candidate pose, swept back along -y_G over ``approach_distance`` (the
+    straight approach from the pre-grasp pose), as the sampler tests its own cloud."""
+    boxes = gripper.collision_boxes()
+    boxes[:, 0, 1] -= approach_distance
+    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
+    P = np.matmul(np.asarray(points_W, dtype=float)[None] - t[:, None, :], R)  # (K, M, 3) in G
+    hit = np.zeros(len(X_WG), dtype=bool)
+    for lo, hi in boxes:
+        hit |= np.all((P >= lo) & (P <= hi), axis=2).any(axis=1)
+    return hit
 
 
 def closing_extent(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:

@@ -7,7 +7,8 @@ Drake's ``InverseKinematics`` for the keyframes
 
 with joint limits, a position and an orientation constraint on G, a minimum distance to the
 bins (a smaller one where the open fingers must reach into the bin) and a cost that keeps the
-arm near the previous keyframe. The place pose is the grasp pose carried by the rigid map that
+arm near the previous keyframe; the arm's own links must keep ``ARM_CLEARANCE`` from the bins
+at every keyframe (checked after the solve; the plan is refused otherwise). The place pose is the grasp pose carried by the rigid map that
 takes the source bin onto the target bin (the layout puts both at the same distance from the
 robot base), shifted so that the object's seen centre lands above the target bin's centre and
 raised by a clearance: the object is set down as it was picked up, in the middle of the bin.
@@ -32,6 +33,11 @@ from fvitgrasp.sim.scenario import Scenario
 
 KEYFRAMES = ("pregrasp", "grasp", "lift", "preplace", "place", "retreat")
 IK_INFLUENCE_DISTANCE = 0.02  # m beyond the bound at which the IK's distance constraint starts
+# m the iiwa's own links keep from the bins at every keyframe. The IK's bound at the grasp and
+# the place is 0.5 mm for every pair (the open fingers reach down beside the object), which
+# also let the wrist stop 0.5 mm above a bin's rim: tracking it, the arm (~3 mm off its plan
+# at the grasp) landed link 7 on the rim and the fingers closed 2 cm above the object.
+ARM_CLEARANCE = 0.005
 
 
 @dataclass
@@ -111,6 +117,12 @@ class MotionPlanner:
         self.v_max = plant.GetVelocityUpperLimits()[self.iiwa_v_index]
         self.open_width = scenario.gripper.open_width
         self.n_ik = 0
+        inspector = self.handles.scene_graph.model_inspector()
+        arm_bodies = {int(i) for i in plant.GetBodyIndices(self.handles.iiwa)}
+        self._arm_geometries = {
+            g for g in inspector.GetAllGeometryIds()
+            if (body := plant.GetBodyFromFrameId(inspector.GetFrameId(g))) is not None
+            and int(body.index()) in arm_bodies}
 
     # ------------------------------------------------------------------ helpers
     def full_q(self, q7: np.ndarray, width: float | None = None) -> np.ndarray:
@@ -134,6 +146,16 @@ class MotionPlanner:
         query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(self.context))
         pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
         return min((p.distance for p in pairs), default=max_distance)
+
+    def arm_distance(self, q7: np.ndarray, width: float | None = None, max_distance: float = 0.05) -> float:
+        """Smallest signed distance between the iiwa's own links (not the gripper) and the
+        bins, capped at ``max_distance``."""
+        self.plant.SetPositions(self.plant_context, self.full_q(q7, width))
+        sg = self.handles.scene_graph
+        query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(self.context))
+        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        arm = self._arm_geometries
+        return min((p.distance for p in pairs if p.id_A in arm or p.id_B in arm), default=max_distance)
 
     def segment_clear(self, qa: np.ndarray, qb: np.ndarray, margin: float, width: float | None = None,
                       step: float = 0.05) -> bool:
@@ -310,6 +332,8 @@ class MotionPlanner:
                               width=self.open_width if name in ("grasp", "place") else width)
             if q is None:
                 return Plan(False, f"inverse kinematics found no {name} configuration")
+            if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
+                return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:.0f} mm of a bin at the {name} configuration")
             if path_margin > 0 and not self.segment_clear(q_prev, q, path_margin, width):
                 return Plan(False, f"the joint-space path to {name} collides with the bins")
             keyframes[name] = q

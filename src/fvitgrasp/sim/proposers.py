@@ -207,7 +207,8 @@ class HybridProposer:
         else:
             found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search,
                                   closing_axis_W=self.closing_axis(view, info["rect"], u, v),
-                                  object_centre_W=_centre(view.object_points_W))
+                                  object_centre_W=_centre(view.object_points_W),
+                                  context_W=view.object_points_W)
             t2 = time.perf_counter()
             proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
                                 widen=functools.partial(self._widen, info=info))
