@@ -49,7 +49,11 @@ class HybridSettings:
     rectangle (lifted at the object's top), between the bin's floor and rim, projected back
     into the image -- so that the object's sides below a detected top face are searched
     too (without them a standing box's grasp sees only its top edges: pads that slip, and
-    the box's height unknown to the planner); False: the grown rectangle's pixels only."""
+    the box's height unknown to the planner); False: the grown rectangle's pixels only.
+    ``context_voxel``: the look's sparse points of the whole object, thinned to this voxel
+    (m), are what the region's candidates must keep the open gripper off beyond the region
+    (``search_grasps(context_W=...)``); a finger (12 x 20 mm) cannot pass between points 8 mm
+    apart, and the test costs a tenth of the unthinned one's."""
 
     margin_px: float = 12.0
     min_w_px: float = 20.0
@@ -57,6 +61,7 @@ class HybridSettings:
     min_points: int = 15
     n_rects: int = 1
     column: bool = True
+    context_voxel: float = 0.008
 
 
 def as_rects(pred) -> GraspRects:

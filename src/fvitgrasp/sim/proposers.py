@@ -174,6 +174,16 @@ class HybridProposer:
         axis = narrow_axis(pts) if pts is not None and len(pts) >= 3 else None
         return axis if axis is not None else rect_closing_axis_W(rect, view, u, v)
 
+    def context(self, view: BinView) -> np.ndarray | None:
+        """The look's sparse points of the whole object, thinned to ``settings.context_voxel``:
+        what the open gripper must not touch beyond the searched region."""
+        from fvitgrasp.geometry.pointcloud import voxel_downsample
+
+        pts = view.object_points_W
+        if pts is None or len(pts) == 0:
+            return None
+        return voxel_downsample(pts, self.settings.context_voxel)
+
     def region(self, view: BinView) -> tuple[np.ndarray, float, dict]:
         """The predicted rectangles grown to the region: corners (N, 4, 2), the detector's
         time (s) and what to record."""
@@ -208,7 +218,7 @@ class HybridProposer:
             found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search,
                                   closing_axis_W=self.closing_axis(view, info["rect"], u, v),
                                   object_centre_W=_centre(view.object_points_W),
-                                  context_W=view.object_points_W)
+                                  context_W=self.context(view))
             t2 = time.perf_counter()
             proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
                                 widen=functools.partial(self._widen, info=info))
