@@ -173,7 +173,7 @@ def test_no_keyframe_leaves_the_arm_on_a_bin_rim(drake_models, scenario, monkeyp
     names = [b.name for b in scenario.bins]
     monkeypatch.setattr(planner_module, "ARM_CLEARANCE", 0.0)
     before = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.35)
-    assert before.success and planner.arm_distance(before.keyframes["grasp"]) < 0.002  # as found
+    assert before.success and planner.arm_distance(before.keyframes["grasp"]) < 0.001  # as found
     monkeypatch.undo()
     plan = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.35)
     if plan.success:
@@ -181,4 +181,4 @@ def test_no_keyframe_leaves_the_arm_on_a_bin_rim(drake_models, scenario, monkeyp
             width = 0.0 if name in ("lift", "preplace", "place") else None
             assert planner.arm_distance(q, width) >= ARM_CLEARANCE, name
     else:
-        assert "the arm comes within 5 mm of a bin" in plan.reason
+        assert f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin" in plan.reason

@@ -36,8 +36,10 @@ IK_INFLUENCE_DISTANCE = 0.02  # m beyond the bound at which the IK's distance co
 # m the iiwa's own links keep from the bins at every keyframe. The IK's bound at the grasp and
 # the place is 0.5 mm for every pair (the open fingers reach down beside the object), which
 # also let the wrist stop 0.5 mm above a bin's rim: tracking it, the arm (~3 mm off its plan
-# at the grasp) landed link 7 on the rim and the fingers closed 2 cm above the object.
-ARM_CLEARANCE = 0.005
+# at the grasp) landed link 7 on the rim and the fingers closed 2 cm above the object. 5 mm
+# refused plans that held (a gelatin box beside a wall, seed 2703: failed at 5 mm for both
+# methods, picked at 0 and 2 mm), so the bound only rules out an arm on the rim.
+ARM_CLEARANCE = 0.002
 
 
 @dataclass
@@ -333,7 +335,7 @@ class MotionPlanner:
             if q is None:
                 return Plan(False, f"inverse kinematics found no {name} configuration")
             if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
-                return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:.0f} mm of a bin at the {name} configuration")
+                return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} configuration")
             if path_margin > 0 and not self.segment_clear(q_prev, q, path_margin, width):
                 return Plan(False, f"the joint-space path to {name} collides with the bins")
             keyframes[name] = q
