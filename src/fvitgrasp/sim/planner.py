@@ -8,10 +8,11 @@ Drake's ``InverseKinematics`` for the keyframes
 with joint limits, a position and an orientation constraint on G, a minimum distance to the
 bins (a smaller one where the open fingers must reach into the bin) and a cost that keeps the
 arm near the previous keyframe; the arm's own links must keep ``ARM_CLEARANCE`` from the bins
-at every keyframe (checked after the solve; the plan is refused otherwise). The place pose is the grasp pose carried by the rigid map that
-takes the source bin onto the target bin (the layout puts both at the same distance from the
-robot base), shifted so that the object's seen centre lands above the target bin's centre and
-raised by a clearance: the object is set down as it was picked up, in the middle of the bin.
+at every keyframe (checked after the solve; the plan is refused otherwise). The place pose is
+the grasp pose carried by the rigid map that takes the source bin onto the target bin (the
+layout puts both at the same distance from the robot base), shifted so that the object's seen
+centre lands above the target bin's centre and raised by a clearance: the object is set down
+as it was picked up, in the middle of the bin.
 
 Consecutive keyframes are joined by straight joint-space segments with zero velocity at each
 keyframe (cubic Hermite, so every segment stays on its straight line and can be checked for
@@ -140,24 +141,25 @@ class MotionPlanner:
         self.plant.SetPositions(self.plant_context, self.full_q(q7))
         return self.G.CalcPoseInWorld(self.plant_context).GetAsMatrix4()
 
-    def min_distance(self, q7: np.ndarray, width: float | None = None, max_distance: float = 0.05) -> float:
-        """Smallest signed distance between robot/gripper geometry and anything else
-        (bins, other links), capped at ``max_distance``."""
+    def _close_pairs(self, q7: np.ndarray, width: float | None, max_distance: float) -> list:
+        """The geometry pairs (robot vs. bins; the robot's own pairs are filtered) closer than
+        ``max_distance`` at iiwa angles ``q7`` and WSG opening ``width``."""
         self.plant.SetPositions(self.plant_context, self.full_q(q7, width))
         sg = self.handles.scene_graph
         query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(self.context))
-        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
-        return min((p.distance for p in pairs), default=max_distance)
+        return query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+
+    def min_distance(self, q7: np.ndarray, width: float | None = None, max_distance: float = 0.05) -> float:
+        """Smallest signed distance between robot/gripper geometry and anything else
+        (bins, other links), capped at ``max_distance``."""
+        return min((p.distance for p in self._close_pairs(q7, width, max_distance)), default=max_distance)
 
     def arm_distance(self, q7: np.ndarray, width: float | None = None, max_distance: float = 0.05) -> float:
         """Smallest signed distance between the iiwa's own links (not the gripper) and the
         bins, capped at ``max_distance``."""
-        self.plant.SetPositions(self.plant_context, self.full_q(q7, width))
-        sg = self.handles.scene_graph
-        query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(self.context))
-        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
         arm = self._arm_geometries
-        return min((p.distance for p in pairs if p.id_A in arm or p.id_B in arm), default=max_distance)
+        return min((p.distance for p in self._close_pairs(q7, width, max_distance)
+                    if p.id_A in arm or p.id_B in arm), default=max_distance)
 
     def segment_clear(self, qa: np.ndarray, qb: np.ndarray, margin: float, width: float | None = None,
                       step: float = 0.05) -> bool:
