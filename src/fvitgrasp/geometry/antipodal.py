@@ -377,8 +377,7 @@ def evaluate_grasps(
     C, N = len(X_WG), len(p_W)
     closing = gripper.closing_region()
     contact = gripper.contact_region()
-    swept = gripper.collision_boxes()  # palm, left, right at full opening
-    swept[:, 0, 1] -= approach_distance  # each box swept back along -y_G over the approach
+    swept = gripper.swept_collision_boxes(approach_distance)  # palm, left, right, fully open
     finger_half_z = gripper.finger_size[2] / 2
     corners_G = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
     reach = float(np.linalg.norm(np.where(corners_G[None] == 0, swept[:, None, 0], swept[:, None, 1]), axis=-1).max())

@@ -143,6 +143,14 @@ class GripperSpec:
         """Palm and both fingers as one (3, 2, 3) array ``[palm, left, right]`` in G."""
         return np.concatenate([self.palm_box()[None], self.finger_boxes(opening)], axis=0)
 
+    def swept_collision_boxes(self, approach_distance: float) -> np.ndarray:
+        """:meth:`collision_boxes` fully open, each swept back along -y_G over
+        ``approach_distance``: a box translated along its own y axis sweeps exactly a longer
+        box, so these cover the whole straight approach from the pre-grasp pose."""
+        boxes = self.collision_boxes()
+        boxes[:, 0, 1] -= approach_distance
+        return boxes
+
 
 #: Drake's Schunk WSG 50 with finger tips,
 #: ``drake_models/wsg_50_description/sdf/schunk_wsg_50_with_tip.sdf``, expressed in the

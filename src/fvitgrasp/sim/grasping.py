@@ -294,8 +294,7 @@ def grip_depth(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> np.nd
     -inf with nothing between them. A pinch on the top edge (a few millimetres) slips when
     the fingers close; a grip that reaches down the object's sides holds."""
     lo, hi = gripper.closing_region()
-    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
-    P = np.einsum("nj,kji->kni", p_W, R) - np.einsum("kj,kji->ki", t, R)[:, None, :]
+    P = points_in_G(X_WG, p_W)
     inside = np.all((P >= lo) & (P <= hi), axis=2)
     y_top = np.where(inside, P[..., 1], np.inf).min(axis=1)
     y_pad = gripper.finger_tip_y - gripper.contact_length / 2
@@ -329,17 +328,21 @@ def axis_misalignment(X_WG: np.ndarray, axis_W: np.ndarray) -> np.ndarray:
     return out
 
 
+def points_in_G(X_WG: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+    """(K, N, 3) the points ``p_W`` (N, 3) in each candidate's gripper frame,
+    p_G = R_WG^T (p_W - p_WG)."""
+    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
+    return np.einsum("nj,kji->kni", np.asarray(p_W, dtype=float), R) - np.einsum("kj,kji->ki", t, R)[:, None, :]
+
+
 def gripper_hits_points(X_WG: np.ndarray, points_W: np.ndarray, gripper: GripperSpec,
                         approach_distance: float = 0.0) -> np.ndarray:
     """(K,) whether any of ``points_W`` lies inside the fully open gripper's palm or finger
     boxes at each candidate pose, swept back along -y_G over ``approach_distance`` (the
     straight approach from the pre-grasp pose), as the sampler tests its own cloud."""
-    boxes = gripper.collision_boxes()
-    boxes[:, 0, 1] -= approach_distance
-    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
-    P = np.matmul(np.asarray(points_W, dtype=float)[None] - t[:, None, :], R)  # (K, M, 3) in G
+    P = points_in_G(X_WG, points_W)
     hit = np.zeros(len(X_WG), dtype=bool)
-    for lo, hi in boxes:
+    for lo, hi in gripper.swept_collision_boxes(approach_distance):
         hit |= np.all((P >= lo) & (P <= hi), axis=2).any(axis=1)
     return hit
 
@@ -348,8 +351,7 @@ def closing_extent(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> n
     """(K,) extent along the closing axis x_G of the cloud points inside each candidate's
     closing region (between the open fingers, over their whole length); 0 when empty."""
     lo, hi = gripper.closing_region()
-    R, t = X_WG[:, :3, :3], X_WG[:, :3, 3]
-    P = np.einsum("nj,kji->kni", p_W, R) - np.einsum("kj,kji->ki", t, R)[:, None, :]
+    P = points_in_G(X_WG, p_W)
     inside = np.all((P >= lo) & (P <= hi), axis=2)
     x = P[..., 0]
     xmax = np.where(inside, x, -np.inf).max(axis=1)
