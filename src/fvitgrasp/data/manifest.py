@@ -27,7 +27,3 @@ def scene_info(dataset_root: str | Path) -> dict[str, dict]:
     return {stem: {k: info[k] for k in ("object", "graspable") if k in info}
             for stem, info in scenes.items() if isinstance(info, dict) and "object" in info}
 
-
-def ungraspable_scene_ids(dataset_root: str | Path) -> set[str]:
-    """The scenes the manifest marks ``graspable: false`` (empty without a manifest)."""
-    return {stem for stem, info in scene_info(dataset_root).items() if info.get("graspable") is False}

@@ -193,6 +193,12 @@ def load_weights_into(model: nn.Module, path: str | Path, map_location: str | to
     return model
 
 
+def config_differences(a: ModelConfig, b: ModelConfig) -> dict[str, tuple[Any, Any]]:
+    """{field: (value in ``a``, value in ``b``)} for every field where two configs differ."""
+    da, db = a.to_dict(), b.to_dict()
+    return {k: (da[k], db[k]) for k in da if da[k] != db.get(k)}
+
+
 def load_checkpoint(
     path: str | Path, map_location: str | torch.device = "cpu", expected_config: ModelConfig | None = None
 ) -> tuple[GraspModel, dict[str, Any]]:
@@ -203,8 +209,7 @@ def load_checkpoint(
     """
     config, metadata, raw = read_sidecar(path)
     if expected_config is not None and config != expected_config:
-        a, b = config.to_dict(), expected_config.to_dict()
-        diff = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+        diff = config_differences(config, expected_config)
         raise ValueError(
             f"{checkpoint_paths(path)[1]}: checkpoint config differs from the expected one: "
             + ", ".join(f"{k}: checkpoint {v[0]!r} vs expected {v[1]!r}" for k, v in diff.items())

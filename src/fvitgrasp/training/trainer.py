@@ -74,17 +74,15 @@ def init_from_checkpoint(model, name_or_path: str) -> None:
     """Start ``model`` from a project checkpoint (a path or a shipped name such as
     ``drake-bin``): fine-tuning. A checkpoint of another model, head or input size is refused
     with the fields that differ, before any weight is copied."""
-    from fvitgrasp.models.checkpoint_io import load_weights_into, read_sidecar
+    from fvitgrasp.models.checkpoint_io import config_differences, load_weights_into, read_sidecar
     from fvitgrasp.pretrained import resolve_checkpoint
 
     path = resolve_checkpoint(name_or_path)
     saved, _, _ = read_sidecar(path)
-    mine = model.config.to_dict()
-    theirs = saved.to_dict()
-    differ = [k for k in mine if k in theirs and mine[k] != theirs[k]]
+    differ = config_differences(saved, model.config)
     if differ:
         raise ValueError(f"--init {name_or_path}: {path} holds another model ("
-                         + ", ".join(f"{k} {theirs[k]!r} there, {mine[k]!r} here" for k in differ)
+                         + ", ".join(f"{k} {there!r} there, {here!r} here" for k, (there, here) in differ.items())
                          + "); train with its --model, --head and --img-size")
     load_weights_into(model, path)
 
@@ -94,12 +92,13 @@ def drop_ungraspable(dataset, indices):
     dataset without a manifest (Cornell) says nothing either way and is refused."""
     import numpy as np
 
-    from fvitgrasp.data.manifest import scene_info, ungraspable_scene_ids
+    from fvitgrasp.data.manifest import scene_info
 
-    if not scene_info(dataset.root):
+    info = scene_info(dataset.root)
+    if not info:
         raise ValueError(f"--skip-ungraspable: {dataset.root} has no synthetic-dataset manifest.json "
                          "saying which scenes are graspable")
-    skip = ungraspable_scene_ids(dataset.root)
+    skip = {stem for stem, scene in info.items() if scene.get("graspable") is False}
     keep = [int(i) for i in indices if dataset[int(i)].scene_id not in skip]
     return np.asarray(keep, dtype=np.int64)
 
