@@ -182,3 +182,37 @@ def test_checkpoint_of_another_configuration_lists_keys(tmp_path, rewrite_checkp
 def test_missing_checkpoint(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         GraspDetector.from_checkpoint(tmp_path / "nope.safetensors")
+
+
+def test_bf16_detector_runs_in_bf16_and_predicts_close_to_fp32():
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    fp32 = GraspDetector(model, "rect_cossin", 64, 200)
+    bf16 = GraspDetector(model, "rect_cossin", 64, 200, dtype="bf16")
+    assert fp32.dtype == "fp32" and bf16.dtype == "bf16"
+    assert {p.dtype for p in bf16._forward.inner.head.parameters()} == {torch.bfloat16}
+    assert next(model.parameters()).dtype == torch.float32  # the trainable original untouched
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        rgb = rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+        a, b = fp32.predict(rgb).array[0], bf16.predict(rgb).array[0]
+        assert np.abs(a[[0, 1, 3, 4]] - b[[0, 1, 3, 4]]).max() < 2.0, (a, b)  # pixels of the 240 x 320 image
+        assert abs((a[2] - b[2] + math.pi / 2) % math.pi - math.pi / 2) < math.radians(3), (a, b)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_dtype_auto_is_bf16_only_where_the_device_computes_it_natively(monkeypatch, native):
+    import fvitgrasp.inference as inference
+
+    monkeypatch.setattr(inference, "native_bf16", lambda device: native)
+    model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
+    assert GraspDetector(model, "rect", 64, 200, dtype="auto").dtype == ("bf16" if native else "fp32")
+    assert GraspDetector(model, "rect", 64, 200, dtype="auto", fast=False).dtype == "fp32"
+
+
+def test_bad_dtypes_are_refused_saying_what_is_expected():
+    model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
+    with pytest.raises(ValueError, match="fp32, bf16, auto.*'fp16'"):
+        GraspDetector(model, "rect", 64, 200, dtype="fp16")
+    with pytest.raises(ValueError, match="needs fast=True"):
+        GraspDetector(model, "rect", 64, 200, dtype="bf16", fast=False)

@@ -50,6 +50,29 @@ def check_rgb(image: Any, name: str = "image") -> np.ndarray:
     return image
 
 
+DTYPES = ("fp32", "bf16", "auto")
+TORCH_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 natively (a CUDA GPU that supports it; a CPU with
+    AVX512-BF16 or AMX, as oneDNN reports): where bf16 is faster than fp32, not emulated."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return False
+
+
+def resolve_dtype(dtype: str, device: torch.device) -> str:
+    """``"fp32"`` or ``"bf16"`` for ``dtype`` (one of :data:`DTYPES`) on ``device``."""
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, found {dtype!r}")
+    if dtype == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return dtype
+
+
 class GraspDetector:
     """A trained grasp model plus the input geometry it was trained with.
 
@@ -71,6 +94,13 @@ class GraspDetector:
     compile (no C++ compiler), it warns and runs the uncompiled copy; ``backend`` says
     which runs (``"eager"``, ``"fast"`` or ``"compile"``) and ``setup_s`` how long the
     compilation took.
+
+    ``dtype`` is the fast copy's arithmetic: ``"fp32"`` (default), ``"bf16"`` (weights cast
+    once; on a CPU with native bf16, AVX512-BF16 / AMX, the shipped ``drake-bin`` compiled
+    takes ~8 instead of ~11 ms per forward here, with the same rectangle-metric result on
+    its held-out set, see docs/models.md) or ``"auto"`` (bf16 where the device computes it
+    natively, :func:`native_bf16`, else fp32). ``fast=False`` runs the faithful model in
+    fp32 (``"auto"`` then means fp32; ``"bf16"`` is refused).
     """
 
     def __init__(
@@ -83,6 +113,7 @@ class GraspDetector:
         metadata: dict[str, Any] | None = None,
         fast: bool = True,
         compile: bool = False,
+        dtype: str = "fp32",
     ) -> None:
         import time
 
@@ -95,7 +126,11 @@ class GraspDetector:
         self.crop_size = None if crop_size is None else int(crop_size)
         self.metadata = dict(metadata or {})
         self.fast = bool(fast or compile)
-        self._forward = optimize_for_inference(self.model) if self.fast else self.model
+        if not self.fast and dtype == "bf16":
+            raise ValueError("dtype 'bf16' runs on the fast copy; it needs fast=True (the faithful model is fp32)")
+        self.dtype = resolve_dtype(dtype, self.device) if self.fast else "fp32"
+        self._torch_dtype = TORCH_DTYPES[self.dtype]
+        self._forward = optimize_for_inference(self.model, self._torch_dtype) if self.fast else self.model
         self.backend = "fast" if self.fast else "eager"
         self.setup_s = 0.0
         if compile:
@@ -113,23 +148,23 @@ class GraspDetector:
         blank = np.zeros((1, self.img_size, self.img_size, 3), dtype=np.uint8)
         example = images_to_tensor(blank).to(self.device)
         try:
-            self._forward = compile_for_inference(self.model, example)
+            self._forward = compile_for_inference(self.model, example, self._torch_dtype)
             self.backend = "compile"
         except RuntimeError as exc:
             warnings.warn(f"GraspDetector: {exc}; running the uncompiled fast model instead", stacklevel=3)
 
     @classmethod
     def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True,
-                        compile: bool = False) -> "GraspDetector":
+                        compile: bool = False, dtype: str = "fp32") -> "GraspDetector":
         """A checkpoint shipped in the package, by name (``"drake-bin"``; see
         :mod:`fvitgrasp.pretrained`). An unknown name lists the known ones."""
         from fvitgrasp.pretrained import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), device, fast, compile)
+        return cls.from_checkpoint(pretrained_path(name), device, fast, compile, dtype)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
-                        fast: bool = True, compile: bool = False) -> "GraspDetector":
+                        fast: bool = True, compile: bool = False, dtype: str = "fp32") -> "GraspDetector":
         """Load a checkpoint written by training (or by
         :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
 
@@ -151,7 +186,8 @@ class GraspDetector:
             if len(set(img_size)) != 1:
                 raise ValueError(f"checkpoint {path}: non-square img_size {img_size} not supported")
             img_size = img_size[0]
-        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata, fast, compile)
+        return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata, fast, compile,
+                   dtype)
 
     def input_map(self, image_size: tuple[int, int]) -> np.ndarray:
         """(3, 3) map of pixels of an image of ``(W, H)`` -> model-input pixels."""

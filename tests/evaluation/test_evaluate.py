@@ -160,3 +160,14 @@ def test_kfold_with_one_checkpoint_is_refused(sample, cornell_sample_dir, tmp_pa
                           {"mode": "image", "fold": 0, "folds": 5, "seed": 0})
     with pytest.raises(ValueError, match="averages one checkpoint per fold, but found 1"):
         evaluate(a, cornell_sample_dir, split="kfold", progress=False)
+
+
+def test_bf16_evaluation_scores_the_oracle_alike_and_says_its_dtype(sample, cornell_sample_dir, tmp_path):
+    target = sample[0].positives[[0]]
+    ckpt = oracle_checkpoint(tmp_path / "oracle.safetensors", target)
+    fp32 = evaluate(ckpt, cornell_sample_dir, split="all", progress=False)
+    bf16 = evaluate(ckpt, cornell_sample_dir, split="all", progress=False, dtype="bf16")
+    assert (fp32["dtype"], bf16["dtype"]) == ("fp32", "bf16")
+    assert [r["success"] for r in bf16["images"]] == [r["success"] for r in fp32["images"]]
+    # the bias is the whole answer; bf16 rounds it (8 significant bits), within a few pixels
+    np.testing.assert_allclose(bf16["images"][0]["predicted"], target.array[0], atol=3.0, rtol=0.02)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fvitgrasp.cli.simulate import OBJECTS_HELP
+from fvitgrasp.cli.simulate import OBJECTS_HELP, add_detector_arguments
 
 METHODS = ("geometric", "hybrid")
 
@@ -40,19 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--objects", default=None, help=f"comma-separated objects (default all six: {OBJECTS_HELP})")
     p.add_argument("--drop", default="whole-bin", choices=["whole-bin", "centre"],
                    help="drop distribution (default whole-bin)")
-    p.add_argument("--detector", default="drake-bin",
-                   help="hybrid: checkpoint path or shipped name (default drake-bin)")
-    p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
-    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
-                   help="hybrid: torch.compile the detector once, before the first episode (15-35 s on a "
-                        "2-core CPU, not timed in any episode; then ~1.5x faster per image, same "
-                        "outputs); --no-detector-compile skips it (default: compile)")
-    p.add_argument("--margin-px", type=float, default=12.0,
-                   help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
-    p.add_argument("--min-region-points", type=int, default=15,
-                   help="hybrid: fewer cloud points in the region -> whole bin (default 15)")
-    p.add_argument("--region-seeds", type=int, default=None,
-                   help="hybrid: seeds in the region (default: the same 120 as the geometric search)")
+    add_detector_arguments(p, detector_default="drake-bin")
     p.add_argument("--scenario", type=Path, default=None, help="scenario YAML to start from (default built-in)")
     p.add_argument("--out", type=Path, default=Path("compare_out"), help="output folder (default compare_out)")
     p.add_argument("--models", default=None,
@@ -127,6 +115,7 @@ def handle(args: argparse.Namespace) -> int:
     report = compare_report(selected)
     det = proposers["hybrid"].predictor
     report["detector"] = {"name": args.detector, "backend": getattr(det, "backend", None),
+                          "dtype": getattr(det, "dtype", None),
                           "compile_s": round(getattr(det, "setup_s", 0.0), 2)}
     write_json(out / "compare.json", report)
     write_bytes_atomic(out / "compare.md", markdown_table(report) + "\n")
@@ -214,7 +203,7 @@ def markdown_table(report: dict) -> str:
                  + f"). Stopping rule: {report['stopping_rule']}.")
     det = report.get("detector")
     if det:
-        lines.append(f"Detector {det['name']}, run {det['backend']}"
+        lines.append(f"Detector {det['name']}, run {det['backend']}" + (f" in {det['dtype']}" if det.get("dtype") else "")
                      + (f" (compiled once before the first episode, {det['compile_s']:.1f} s, not in any episode)."
                         if det["backend"] == "compile" else "."))
     return "\n".join(lines)

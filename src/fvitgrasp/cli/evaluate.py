@@ -51,6 +51,10 @@ def register(subparsers) -> None:
                    "in the checkpoint, if that file exists)")
     p.add_argument("--batch-size", type=int, default=16, help="images per forward pass (default: 16)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    p.add_argument("--dtype", choices=("fp32", "bf16", "auto"), default="fp32",
+                   help="arithmetic of the inference copy: fp32, bf16 (weights cast once), or auto "
+                   "(bf16 where the device computes it natively); scores the precision a station "
+                   "would run (default: fp32)")
     p.add_argument("--out", default=None, metavar="REPORT.json", help="write the JSON report here (default: none)")
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="write successes.png / failures.png example grids here (default: none)")
@@ -79,6 +83,7 @@ def handle(args: argparse.Namespace) -> int:
         object_ids=args.object_ids,
         batch_size=args.batch_size,
         device=args.device,
+        dtype=args.dtype,
         figures_dir=args.figures,
         n_figures=args.n_figures,
         progress=not args.no_progress,

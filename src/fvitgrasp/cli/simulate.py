@@ -34,6 +34,28 @@ OBJECTS_HELP = ("003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustar
                 "009_gelatin_box, 010_potted_meat_can")
 
 
+def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | None) -> None:
+    """The hybrid method's options, shared by ``simulate`` and ``compare``."""
+    p.add_argument("--detector", default=detector_default,
+                   help="hybrid: grasp detector, a checkpoint from fvitgrasp train or a shipped name "
+                        "(default: drake-bin, the detector trained on this station's scenes)")
+    p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
+    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="hybrid: torch.compile the detector once, before the first episode (15-35 s on a "
+                        "2-core CPU, not timed in any episode; then ~1.5x faster per image, same "
+                        "outputs); --no-detector-compile skips it (default: compile)")
+    p.add_argument("--detector-dtype", choices=("fp32", "bf16", "auto"), default="auto",
+                   help="hybrid: the detector's arithmetic; auto is bf16 where the device computes it "
+                        "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32 (default auto)")
+    p.add_argument("--margin-px", type=float, default=12.0,
+                   help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
+    p.add_argument("--min-region-points", type=int, default=15,
+                   help="hybrid: fewer cloud points in the region -> whole bin (default 15)")
+    p.add_argument("--region-seeds", type=int, default=None,
+                   help="hybrid: at most this many antipodal seeds in the predicted region (default: "
+                        "the geometric search's 120; fewer on a small region, 0.12 per cloud point)")
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "simulate",
@@ -53,21 +75,7 @@ def register(subparsers) -> None:
     p.add_argument("--method", default="geometric", choices=["geometric", "hybrid"],
                    help="grasp method (default geometric: antipodal search on the whole cloud; "
                         "hybrid: seeds only in the region --detector predicts)")
-    p.add_argument("--detector", default=None,
-                   help="hybrid: grasp detector, a checkpoint from fvitgrasp train or a shipped name "
-                        "(default: drake-bin, the detector trained on this station's scenes)")
-    p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
-    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
-                   help="hybrid: torch.compile the detector once, before the first episode (15-35 s on a "
-                        "2-core CPU, not timed in any episode; then ~1.5x faster per image, same "
-                        "outputs); --no-detector-compile skips it (default: compile)")
-    p.add_argument("--margin-px", type=float, default=12.0,
-                   help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
-    p.add_argument("--min-region-points", type=int, default=15,
-                   help="hybrid: fewer cloud points in the region -> whole cloud (default 15)")
-    p.add_argument("--region-seeds", type=int, default=None,
-                   help="hybrid: antipodal seeds drawn in the predicted region (default: the geometric "
-                        "search's 120)")
+    add_detector_arguments(p, detector_default=None)
     p.add_argument("--generate-dataset", type=Path, default=None, metavar="DIR",
                    help="render a synthetic Cornell-layout dataset into DIR instead of running episodes")
     p.add_argument("--n-scenes", type=int, default=100, help="--generate-dataset: scenes to render (default 100)")
@@ -275,10 +283,14 @@ def run_settings(args, proposer) -> dict:
     settings = {"method": proposer.name, "drop": args.drop,
                 "scenario": None if args.scenario is None else hashlib.sha256(Path(args.scenario).read_bytes()).hexdigest()}
     if proposer.name == "hybrid":
+        import torch
+
+        from fvitgrasp.inference import resolve_dtype
         from fvitgrasp.pretrained import resolve_checkpoint
 
         detector = resolve_checkpoint(args.detector)
         settings.update(detector=hashlib.sha256(Path(detector).read_bytes()).hexdigest(),
+                        detector_dtype=resolve_dtype(args.detector_dtype, torch.device(args.detector_device)),
                         margin_px=args.margin_px, min_region_points=args.min_region_points,
                         region_seeds=args.region_seeds)
     return settings
@@ -366,10 +378,12 @@ def _proposer(args, method: str | None = None):
     if compile_:
         print(f"compiling the detector {args.detector} (torch.compile, once per process; "
               "--no-detector-compile skips it) ...", file=sys.stderr, flush=True)
-    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_)
+    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_,
+                                             dtype=args.detector_dtype)
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     if compile_:
-        print(f"detector: {detector.backend} ({detector.setup_s:.1f} s to compile)", file=sys.stderr, flush=True)
+        print(f"detector: {detector.backend} {detector.dtype} ({detector.setup_s:.1f} s to compile)", file=sys.stderr,
+              flush=True)
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
     return HybridProposer(detector, settings, search=search)

@@ -194,6 +194,7 @@ def evaluate(
     object_ids: str | Path | None = None,
     batch_size: int = 16,
     device: str = "cpu",
+    dtype: str = "fp32",
     figures_dir: str | Path | None = None,
     n_figures: int = 8,
     progress: bool = True,
@@ -207,7 +208,8 @@ def evaluate(
     ``accuracy``, ``n_images``, ``n_success``), ``images`` (per image: ``scene_id``,
     ``fold``, ``predicted`` (cx, cy, theta, w, h in scene pixels), ``success``,
     ``best_iou``, ``angle_diff_deg`` (smallest to any positive),
-    ``angle_diff_deg_at_best_iou``), thresholds, ``figures`` and ``warnings``.
+    ``angle_diff_deg_at_best_iou``), thresholds, ``dtype`` (the inference arithmetic,
+    :class:`~fvitgrasp.inference.GraspDetector`'s), ``figures`` and ``warnings``.
 
     On a synthetic (Drake) dataset, whose scenes carry an object mask and whose manifest
     names each scene's object, each image also gets ``centre_on_object`` (the predicted
@@ -266,7 +268,7 @@ def evaluate(
     seen_folds: set[int] = set()
     resolved_split = split
     for path in paths:
-        detector = GraspDetector.from_checkpoint(path, device=device)
+        detector = GraspDetector.from_checkpoint(path, device=device, dtype=dtype)
         meta = detector.metadata
         if split == "all":
             indices = np.arange(len(dataset))
@@ -344,6 +346,7 @@ def evaluate(
         "split": resolved_split,
         "dataset": str(dataset_root),
         "checkpoints": [str(p) for p in paths],
+        "dtype": detector.dtype,
         "accuracy": float(np.mean(accuracies)),
         "accuracy_std": float(np.std(accuracies)) if len(accuracies) > 1 else 0.0,
         "n_images": len(all_images),
