@@ -168,6 +168,30 @@ def test_candidate_penetrating_the_cloud_is_rejected(box):
     assert ev.reason[0] == "cloud_collision"
 
 
+def test_jaws_that_would_close_on_a_bin_wall_are_rejected(box):
+    """Seed 2901's standing sugar box: both fingers clear of the wall, one beside the box
+    inside the bin and one outside the bin, so the jaws close on the box *and* the wall
+    between them, and the box stays when the gripper lifts (traced three times in a row)."""
+    p_W, n_W, curv, R_WB, centre = box
+    # the box turned back to the world axes, its 4 cm side along world y
+    p_A = (p_W - centre) @ R_WB + centre
+    n_A = n_W @ R_WB
+    axis = np.array([0.0, 1.0, 0.0])
+    pose = _pose_with_tips_at(axis, centre[:2], 0.05)
+    half_gap = WSG_50.pad_gap() / 2
+    face = BOX_SIZE[1] / 2
+    wall = np.array([[[-0.3, face + 0.01, 0.0], [0.3, half_gap - 0.01, 0.07]]])  # between box and finger
+    assert wall[0, 1, 1] - wall[0, 0, 1] > 0.01  # a real wall, 1 cm from both the box and the finger
+    clear = evaluate_grasps(p_A, n_A, pose, WSG_50, obstacles_W=FLOOR, curvature=curv)
+    walled = evaluate_grasps(p_A, n_A, pose, WSG_50, obstacles_W=np.concatenate([FLOOR, wall]), curvature=curv)
+    assert clear.reason.tolist() == [""]
+    assert walled.reason.tolist() == ["obstacle_collision"]
+    # the same wall beyond the finger (outside the opening) does not stop the grasp
+    beyond = wall + np.array([0.0, 0.06, 0.0])
+    assert evaluate_grasps(p_A, n_A, pose, WSG_50, obstacles_W=np.concatenate([FLOOR, beyond]),
+                           curvature=curv).reason.tolist() == [""]
+
+
 def test_other_rejections_name_their_reason(box):
     p_W, n_W, curv, R_WB, centre = box
     axis = R_WB[:, 1]

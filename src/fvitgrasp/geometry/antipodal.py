@@ -15,7 +15,9 @@ all candidates are checked at once:
    the same time.
 3. **Reject** a candidate when a cloud point lies inside a finger (fully open) or the palm,
    optionally swept back along ``-y_G`` by ``approach_distance`` (the last stretch of the
-   approach); when one of those boxes overlaps a world obstacle box (bin floor, walls:
+   approach); when one of those boxes, or the closing region between the open jaws (they
+   would squeeze a bin wall with the object, one finger inside the bin and one outside),
+   overlaps a world obstacle box (bin floor, walls:
    exact separating-axis test, checked first because it is cheap); when the pads' contact
    region (the last stretch of the fingers) holds fewer than ``min_contact_points`` points;
    when the object between the jaws is thinner than the closed pads (or ``min_width``); or,
@@ -378,9 +380,14 @@ def evaluate_grasps(
     closing = gripper.closing_region()
     contact = gripper.contact_region()
     swept = gripper.swept_collision_boxes(approach_distance)  # palm, left, right, fully open
+    # An obstacle between the open jaws would be squeezed with the object: a bin wall with
+    # one finger inside the bin and the other outside it, both clear of it (the object stays
+    # when the gripper lifts).
+    blocking = np.concatenate([swept, closing[None]])
     finger_half_z = gripper.finger_size[2] / 2
     corners_G = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
-    reach = float(np.linalg.norm(np.where(corners_G[None] == 0, swept[:, None, 0], swept[:, None, 1]), axis=-1).max())
+    reach = float(np.linalg.norm(np.where(corners_G[None] == 0, blocking[:, None, 0], blocking[:, None, 1]),
+                                 axis=-1).max())
 
     out_X = X_WG.copy()
     reason_code = np.full(C, -1, dtype=int)
@@ -419,7 +426,7 @@ def evaluate_grasps(
         # A box translated along its own y axis sweeps exactly a longer box: checking the
         # swept boxes covers the whole straight approach, not just its two ends.
         near = _obstacles_within_reach(obstacles, out_X[sl, :3, 3], reach)
-        hits_obstacle = _boxes_overlap_obstacles(swept, R, out_X[sl, :3, 3], near)
+        hits_obstacle = _boxes_overlap_obstacles(blocking, R, out_X[sl, :3, 3], near)
         from_below = -R[:, 2, 1] < min_top_down
 
         # Each further stage only looks at the candidates the previous one kept.
