@@ -190,6 +190,9 @@ def test_jaws_that_would_close_on_a_bin_wall_are_rejected(box):
     beyond = wall + np.array([0.0, 0.06, 0.0])
     assert evaluate_grasps(p_A, n_A, pose, WSG_50, obstacles_W=np.concatenate([FLOOR, beyond]),
                            curvature=curv).reason.tolist() == [""]
+    # the labels of the shipped synthetic data were made without the check
+    assert evaluate_grasps(p_A, n_A, pose, WSG_50, obstacles_W=np.concatenate([FLOOR, wall]), curvature=curv,
+                           obstacles_between_jaws=False).reason.tolist() == [""]
 
 
 def test_other_rejections_name_their_reason(box):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fvitgrasp.geometry.gripper import WSG_50
-from fvitgrasp.sim.grasping import bin_obstacle_boxes, closing_extent, lever_arm
+from fvitgrasp.sim.grasping import GraspSearchSettings, bin_obstacle_boxes, closing_extent, lever_arm
 from fvitgrasp.sim.scenario import Scenario
 
 pytestmark = pytest.mark.sim
@@ -178,6 +178,7 @@ def test_synthetic_labels_keep_the_search_the_shipped_data_was_made_with():
     assert (LABEL_SEARCH.n_seeds, LABEL_SEARCH.n_top_seeds, LABEL_SEARCH.clearance) == (120, 0, 0.003)
     assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0
     assert LABEL_SEARCH.min_pad_overlap == -np.inf  # the pad-overlap filter came after that data
+    assert not LABEL_SEARCH.jaws_clear and GraspSearchSettings().jaws_clear  # so did the wall-between-jaws check
 
 
 def test_a_re_pick_skips_grasps_like_the_one_that_failed():

@@ -334,6 +334,7 @@ def evaluate_grasps(
     max_contact_angle_deg: float = 30.0,
     top_down_weight: float = 0.5,
     offcentre_weight: float = 0.1,
+    obstacles_between_jaws: bool = True,
     max_chunk_elements: int = 2_000_000,
 ) -> GraspEvaluation:
     """Check and score given gripper poses ``X_WG`` (C, 4, 4) against the cloud ``p_W``
@@ -382,8 +383,8 @@ def evaluate_grasps(
     swept = gripper.swept_collision_boxes(approach_distance)  # palm, left, right, fully open
     # An obstacle between the open jaws would be squeezed with the object: a bin wall with
     # one finger inside the bin and the other outside it, both clear of it (the object stays
-    # when the gripper lifts).
-    blocking = np.concatenate([swept, closing[None]])
+    # when the gripper lifts). ``obstacles_between_jaws=False`` skips that (older labels).
+    blocking = np.concatenate([swept, closing[None]]) if obstacles_between_jaws else swept
     finger_half_z = gripper.finger_size[2] / 2
     corners_G = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
     reach = float(np.linalg.norm(np.where(corners_G[None] == 0, blocking[:, None, 0], blocking[:, None, 1]),
@@ -551,7 +552,7 @@ def sample_antipodal_grasps(
     ``obstacles_W``, ``curvature``, ``max_curvature`` and ``**scoring`` (``recentre``,
     ``approach_distance``, ``min_contact_points``, ``min_width``, ``min_top_down``,
     ``contact_band``, ``max_contact_angle_deg``, ``top_down_weight``, ``offcentre_weight``,
-    ``max_chunk_elements``) go to :func:`evaluate_grasps`. Filters passed here act before
+    ``obstacles_between_jaws``, ``max_chunk_elements``) go to :func:`evaluate_grasps`. Filters passed here act before
     the best ``max_grasps`` are chosen, so they never empty an otherwise non-empty result
     the way filtering the returned grasps afterwards can.
     """
@@ -569,7 +570,7 @@ def sample_antipodal_grasps(
     unknown = set(scoring) - {
         "recentre", "approach_distance", "min_contact_points", "min_width", "min_top_down",
         "contact_band", "max_contact_angle_deg", "top_down_weight", "offcentre_weight",
-        "max_chunk_elements",
+        "obstacles_between_jaws", "max_chunk_elements",
     }
     if unknown:
         raise TypeError(f"unknown scoring option(s): {sorted(unknown)}")

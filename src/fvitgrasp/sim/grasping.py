@@ -58,6 +58,7 @@ class GraspSearchSettings:
                                        # pads that close above the object catch nothing)
     axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
                                        # horizontal closing axis and the preferred one
+    jaws_clear: bool = True            # a bin wall between the open jaws rejects a candidate
     max_feasible: int | None = 8       # stop checking once this many, best ranked, passed
                                        # (the planner tries 8 per pick); None: check them all
 
@@ -206,7 +207,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     obstacles = np.concatenate([bin_obstacle_boxes(b) for b in scenario.bins])
     n_seeds, n_top_seeds = seed_counts(len(p_W), s)
     common = dict(n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles, max_grasps=s.max_grasps,
-                  approach_distance=scenario.gripper.pregrasp_distance, top_down_weight=s.top_down_weight)
+                  approach_distance=scenario.gripper.pregrasp_distance, top_down_weight=s.top_down_weight,
+                  obstacles_between_jaws=s.jaws_clear)
     grasps = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_seeds,
                                      max_roll=np.deg2rad(s.max_roll_deg), seed_mask=mask, **common)
     # Upward faces give straight-down approaches with a horizontal closing axis; the first
