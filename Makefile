@@ -27,6 +27,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
+	rm -f $(OUT)/settings_hybrid.json  # the demo runs with this release's settings, whatever ran there before
 	$(BIN)/fvitgrasp simulate --method hybrid --object 006_mustard_bottle --seed 3 --out $(OUT)
 	@echo "demo: pictures, Meshcat replay and episode records are in $(OUT)"
 

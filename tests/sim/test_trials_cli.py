@@ -107,3 +107,25 @@ def test_objects_without_trials_is_an_error(drake_models, tmp_path, capsys):
 
     assert main(["simulate", "--objects", "004_sugar_box", "--out", str(tmp_path)]) == 1
     assert "--objects chooses the objects of --trials" in capsys.readouterr().err
+
+
+def test_other_settings_are_refused_before_the_detector_loads_and_a_refused_run_records_none(
+        drake_models, tmp_path, capsys, monkeypatch):
+    import fvitgrasp.cli.simulate as simulate
+    from fvitgrasp.cli.main import main
+
+    (tmp_path / "settings_hybrid.json").write_text(json.dumps({"method": "hybrid", "drop": "centre"}))
+
+    def no_detector(args, method=None):
+        raise AssertionError("the detector was loaded before the settings were checked")
+
+    monkeypatch.setattr(simulate, "_proposer", no_detector)
+    argv = ["simulate", "--method", "hybrid", "--object", "004_sugar_box", "--out", str(tmp_path)]
+    assert main(argv) == 1
+    assert "run with other settings" in capsys.readouterr().err
+    monkeypatch.undo()
+    # a run refused for its own arguments leaves no settings behind that would refuse the next
+    fresh = tmp_path / "fresh"
+    assert main(argv[:-1] + [str(fresh), "--region-seeds", "0"]) == 1
+    assert "--region-seeds must be >= 1" in capsys.readouterr().err
+    assert not (fresh / "settings_hybrid.json").exists()

@@ -80,17 +80,20 @@ def handle(args: argparse.Namespace) -> int:
         os.environ[DRAKE_MODELS_ENV] = str(Path(args.models).resolve())
     objects = parse_objects(args.objects)
     args.method = "hybrid"
-    proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
-
-    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
 
     from fvitgrasp.atomic import lock_folder
 
     out: Path = args.out
     lock = lock_folder(out, "compare")  # noqa: F841 -- held until this function returns
     episodes_path = out / "episodes.json"
-    for proposer in proposers.values():
-        check_settings(out, run_settings(args, proposer), episodes_path)
+    settings = {method: run_settings(args, method) for method in METHODS}
+    for method in METHODS:  # checked before the detector loads and compiles, recorded once it did
+        check_settings(out, settings[method], episodes_path, record=False)
+    proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
+    for method in METHODS:
+        check_settings(out, settings[method], episodes_path)
+
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
     plan = trial_plan(objects, args.trials, args.seed)
     records = _load_done(episodes_path)
     done = {(r["object"], r["seed"], r["method"]) for r in records}

@@ -34,6 +34,9 @@ OBJECTS_HELP = ("003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustar
                 "009_gelatin_box, 010_potted_meat_can")
 
 
+DEFAULT_DETECTOR = "drake-bin"  # the hybrid's detector when --detector is not given
+
+
 def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | None) -> None:
     """The hybrid method's options, shared by ``simulate`` and ``compare``."""
     p.add_argument("--detector", default=detector_default,
@@ -185,16 +188,18 @@ def handle(args) -> int:
     if args.objects and not args.trials:
         raise ValueError("--objects chooses the objects of --trials (or --generate-dataset); "
                          "one episode takes --object NAME")
-    proposer = _proposer(args)
-
-    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
-
     from fvitgrasp.atomic import lock_folder
 
     out: Path = args.out
     lock = lock_folder(out, "simulate")  # noqa: F841 -- held until this function returns
     episodes_path, summary_path = out / "episodes.json", out / "summary.json"
-    check_settings(out, run_settings(args, proposer), episodes_path)
+    settings = run_settings(args, args.method)
+    # checked before the detector loads and compiles (~20 s), recorded once it did
+    check_settings(out, settings, episodes_path, record=False)
+    proposer = _proposer(args)
+    check_settings(out, settings, episodes_path)
+
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
 
     file_object, file_seed = _scenario_file_choice(args)
     if not args.trials:
@@ -276,19 +281,20 @@ def trial_plan(objects: list[str], n: int, first_seed: int = 0) -> list[tuple[st
     return [(objects[i % len(objects)], first_seed + i // len(objects)) for i in range(n)]
 
 
-def run_settings(args, proposer) -> dict:
-    """Every setting that changes an episode's result, as recorded beside ``episodes.json``."""
+def run_settings(args, method: str) -> dict:
+    """Every setting that changes an episode of ``method`` ("geometric" or "hybrid"), as
+    recorded beside ``episodes.json``."""
     import hashlib
 
-    settings = {"method": proposer.name, "drop": args.drop,
+    settings = {"method": method, "drop": args.drop,
                 "scenario": None if args.scenario is None else hashlib.sha256(Path(args.scenario).read_bytes()).hexdigest()}
-    if proposer.name == "hybrid":
+    if method == "hybrid":
         import torch
 
         from fvitgrasp.inference import resolve_dtype
         from fvitgrasp.pretrained import resolve_checkpoint
 
-        detector = resolve_checkpoint(args.detector)
+        detector = resolve_checkpoint(args.detector or DEFAULT_DETECTOR)
         settings.update(detector=hashlib.sha256(Path(detector).read_bytes()).hexdigest(),
                         detector_dtype=resolve_dtype(args.detector_dtype, torch.device(args.detector_device)),
                         margin_px=args.margin_px, min_region_points=args.min_region_points,
@@ -296,9 +302,10 @@ def run_settings(args, proposer) -> dict:
     return settings
 
 
-def check_settings(out: Path, settings: dict, episodes_path: Path) -> None:
+def check_settings(out: Path, settings: dict, episodes_path: Path, record: bool = True) -> None:
     """Refuse to add episodes run with other settings to an output folder (naming them);
-    record the settings of a new folder. One file per method, so both methods share a folder."""
+    record the settings of a new folder (unless ``record`` is False: check only). One file
+    per method, so both methods share a folder."""
     from fvitgrasp.sim.episode import write_json
 
     path = out / f"settings_{settings['method']}.json"
@@ -312,7 +319,8 @@ def check_settings(out: Path, settings: dict, episodes_path: Path) -> None:
             raise ValueError(f"{out} holds {settings['method']} episodes run with other settings "
                              f"({', '.join(f'{k}: {old.get(k)!r} there, {settings.get(k)!r} now' for k in changed)}); "
                              "use another --out or the same settings")
-    write_json(path, settings)
+    if record:
+        write_json(path, settings)
 
 
 def _generate(args, objects) -> int:
@@ -359,7 +367,7 @@ def _proposer(args, method: str | None = None):
             raise ValueError(f"{', '.join(given)} only apply to --method hybrid")
         return GeometricProposer()
     if args.detector is None:
-        args.detector = "drake-bin"
+        args.detector = DEFAULT_DETECTOR
     from fvitgrasp.pretrained import resolve_checkpoint
 
     checkpoint = resolve_checkpoint(args.detector)  # a wrong name fails before torch loads
