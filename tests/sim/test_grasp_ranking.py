@@ -80,7 +80,7 @@ def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_mod
     checker = GripperCollisionChecker(scenario)
     calls = []
     clearance = checker.clearance
-    checker.clearance = lambda X: (calls.append(len(X)), clearance(X))[1]
+    checker.clearance = lambda X, **kw: (calls.append(len(X)), clearance(X, **kw))[1]
 
     every = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
                           settings=GraspSearchSettings(max_feasible=None))
@@ -93,6 +93,39 @@ def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_mod
     np.testing.assert_array_equal(first.X_WG[:8], every.X_WG[:8])  # the planner's 8, best first
     assert sum(calls) < n_every / 2
     assert np.isnan(first.clearance).sum() > 0  # the rest were never checked
+
+
+def test_among_the_planners_candidates_one_clear_of_the_walls_goes_first(drake_models):
+    """Gelatin box 3105 (hybrid): the first candidate lay within the IK's influence distance
+    of a wall, and its constrained solve took 0.13 s of the episode's 0.17 s of planning.
+    Among the first max_feasible, a grasp clear of that distance goes before a nearly as
+    good one beside a wall; the set of those first candidates does not change."""
+    from fvitgrasp.geometry.pointcloud import estimate_normals
+    from fvitgrasp.sim.grasping import GripperCollisionChecker, search_grasps
+
+    scenario = Scenario("004_sugar_box", 0)
+    bin1 = scenario.bins[0]
+    floor_z = bin1.X_WB()[2, 3] + bin1.floor_height
+    cloud = _box_cloud(size=(0.05, 0.09, 0.08), centre=bin1.X_WB()[:3, 3] + [0.0, 0.0, bin1.floor_height + 0.04])
+    cloud = cloud[cloud[:, 2] > floor_z + 0.004]
+    normals = estimate_normals(cloud, 12, viewpoint_W=cloud.mean(axis=0) + [0.0, 0.0, 1.0])
+    checker = GripperCollisionChecker(scenario)
+    plain = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                          settings=GraspSearchSettings(near_wall_weight=0.0))
+    best = plain.X_WG[0]
+    # make the best-ranked pose (alone) look 1 cm from a wall: inside the IK's influence distance
+    clearance = checker.clearance
+    checker.clearance = lambda X, **kw: np.where(
+        np.all(np.isclose(np.asarray(X).reshape(-1, 4, 4), best), axis=(1, 2)), 0.01, clearance(X, **kw))
+    weighted = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                             settings=GraspSearchSettings())
+    unweighted = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
+                               settings=GraspSearchSettings(near_wall_weight=0.0))
+    np.testing.assert_array_equal(unweighted.X_WG[0], best)  # by score alone it stays first
+    assert not np.allclose(weighted.X_WG[0], best)  # beside the "wall" it is tried later ...
+    assert any(np.allclose(X, best) for X in weighted.X_WG[:8])  # ... but still among the 8
+    first8 = lambda r: sorted(map(tuple, np.round(r.X_WG[:8].reshape(8, -1), 9)))  # noqa: E731
+    assert first8(weighted) == first8(unweighted)
 
 
 def test_candidates_whose_pads_close_above_the_object_are_dropped(drake_models, monkeypatch):

@@ -59,6 +59,11 @@ class GraspSearchSettings:
     axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
                                        # horizontal closing axis and the preferred one
     jaws_clear: bool = True            # a bin wall between the open jaws rejects a candidate
+    free_clearance: float = 0.0205     # gripper <-> bins at the grasp beyond which the planner's IK
+                                       # needs no distance constraint (bound + influence distance)
+    near_wall_weight: float = 0.3      # among the first planner_tries: penalty for a grasp pose nearer
+                                       # than that (its constrained IK solve took up to 0.13 s)
+    planner_tries: int = 8             # candidates the planner tries per pick (EpisodeOptions)
     max_feasible: int | None = 8       # stop checking once this many, best ranked, passed
                                        # (the planner tries 8 per pick); None: check them all
 
@@ -247,7 +252,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     candidates = candidates[np.argsort(-rank_score[candidates], kind="stable")]
     feasible = np.zeros(K, dtype=bool)
     clearance = np.full(K, -np.inf)
+    grasp_clearance = np.full(K, -np.inf)  # at the grasp pose alone (the planner's tightest IK)
     checked = np.zeros(K, dtype=bool)
+    reach = max(0.02, s.free_clearance + 0.005)
     wanted = K if s.max_feasible is None else max(1, int(s.max_feasible))
     # The checks run best ranked first, a few at a time, and stop once ``wanted`` passed:
     # the ranking does not depend on them, so the first ``wanted`` feasible candidates are
@@ -264,12 +271,20 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
             X = grasps.X_WG[idx]
             X_pre = X.copy()
             X_pre[:, :3, 3] -= scenario.gripper.pregrasp_distance * X[:, :3, 1]
-            clearance[idx] = np.minimum(checker.clearance(X), checker.clearance(X_pre))
+            grasp_clearance[idx] = checker.clearance(X, max_distance=reach)
+            clearance[idx] = np.minimum(grasp_clearance[idx], checker.clearance(X_pre, max_distance=reach))
             feasible[idx] = clearance[idx] >= s.clearance
         if feasible.sum() >= wanted:
             break
     clearance[~checked] = np.nan
     order = np.argsort(-np.where(feasible, rank_score, -np.inf), kind="stable")
+    # The planner tries the first ``planner_tries`` best first; among them, a grasp the IK can
+    # reach without its distance constraint goes before a nearly as good one beside a wall
+    # (whose constrained solve costs up to ~40x more). Only those are reordered, so they stay
+    # the same set as when every candidate is checked.
+    top = order[: min(s.planner_tries, wanted, int(feasible.sum()))]
+    near = grasp_clearance[top] < s.free_clearance
+    order[: len(top)] = top[np.argsort(-(rank_score[top] - s.near_wall_weight * near), kind="stable")]
     grasps = _reorder(grasps, order)
     feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]
     reason = ""
