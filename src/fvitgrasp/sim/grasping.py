@@ -25,6 +25,7 @@ import numpy as np
 from fvitgrasp.geometry.antipodal import AntipodalGrasps, sample_antipodal_grasps
 from fvitgrasp.geometry.camera import transform_points
 from fvitgrasp.geometry.gripper import WSG_50, GripperSpec
+from fvitgrasp.sim.planner import GRASP_MIN_DISTANCE, IK_INFLUENCE_DISTANCE
 from fvitgrasp.sim.scenario import BinSpec, Scenario
 
 
@@ -59,8 +60,8 @@ class GraspSearchSettings:
     axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
                                        # horizontal closing axis and the preferred one
     jaws_clear: bool = True            # a bin wall between the open jaws rejects a candidate
-    free_clearance: float = 0.0205     # gripper <-> bins at the grasp beyond which the planner's IK
-                                       # needs no distance constraint (bound + influence distance)
+    free_clearance: float = GRASP_MIN_DISTANCE + IK_INFLUENCE_DISTANCE  # gripper <-> bins at the
+                                       # grasp beyond which the planner's IK needs no distance constraint
     near_wall_weight: float = 0.3      # among the first planner_tries: penalty for a grasp pose nearer
                                        # than that (its constrained IK solve took up to 0.13 s)
     planner_tries: int = 8             # candidates the planner tries per pick (EpisodeOptions)

@@ -33,6 +33,7 @@ import numpy as np
 from fvitgrasp.sim.scenario import Scenario
 
 KEYFRAMES = ("pregrasp", "grasp", "lift", "preplace", "place", "retreat")
+GRASP_MIN_DISTANCE = 0.0005  # m the robot keeps from the bins at the grasp (and place) keyframe's IK
 IK_INFLUENCE_DISTANCE = 0.02  # m beyond the bound at which the IK's distance constraint starts
 # m the iiwa's own links keep from the bins at every keyframe. The IK's bound at the grasp and
 # the place is 0.5 mm for every pair (the open fingers reach down beside the object), which
@@ -318,10 +319,10 @@ class MotionPlanner:
         # (name, min bin distance for IK, WSG width while there, margin for the path into it)
         spec = [
             ("pregrasp", 0.01, self.open_width, 0.005),
-            ("grasp", 0.0005, self.open_width, 0.0),
+            ("grasp", GRASP_MIN_DISTANCE, self.open_width, 0.0),
             ("lift", 0.01, closed, 0.0),
             ("preplace", 0.01, closed, 0.005),
-            ("place", 0.0005, closed, 0.0),
+            ("place", GRASP_MIN_DISTANCE, closed, 0.0),
             ("retreat", 0.005, self.open_width, 0.0),
         ]
         keyframes = {}
