@@ -67,9 +67,11 @@ def test_bin_obstacles_enclose_the_interior():
     np.testing.assert_allclose(floor[1, :2] - floor[0, :2], [0.53 + 0.03, 0.39 + 0.03], atol=1e-9)
 
 
-def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_models):
+def _box_standing_in_bin1():
+    """(scenario, bin1, cloud, normals, checker): a 5 x 9 x 8 cm box's seen faces standing in
+    the middle of bin1, outward normals, and a Drake gripper checker for the scenario."""
     from fvitgrasp.geometry.pointcloud import estimate_normals
-    from fvitgrasp.sim.grasping import GraspSearchSettings, GripperCollisionChecker, search_grasps
+    from fvitgrasp.sim.grasping import GripperCollisionChecker
 
     scenario = Scenario("004_sugar_box", 0)
     bin1 = scenario.bins[0]
@@ -77,7 +79,13 @@ def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_mod
     cloud = _box_cloud(size=(0.05, 0.09, 0.08), centre=bin1.X_WB()[:3, 3] + [0.0, 0.0, bin1.floor_height + 0.04])
     cloud = cloud[cloud[:, 2] > floor_z + 0.004]
     normals = estimate_normals(cloud, 12, viewpoint_W=cloud.mean(axis=0) + [0.0, 0.0, 1.0])
-    checker = GripperCollisionChecker(scenario)
+    return scenario, bin1, cloud, normals, GripperCollisionChecker(scenario)
+
+
+def test_search_stops_after_max_feasible_with_the_same_best_candidates(drake_models):
+    from fvitgrasp.sim.grasping import search_grasps
+
+    scenario, bin1, cloud, normals, checker = _box_standing_in_bin1()
     calls = []
     clearance = checker.clearance
     checker.clearance = lambda X, **kw: (calls.append(len(X)), clearance(X, **kw))[1]
@@ -100,16 +108,9 @@ def test_among_the_planners_candidates_one_clear_of_the_walls_goes_first(drake_m
     of a wall, and its constrained solve took 0.13 s of the episode's 0.17 s of planning.
     Among the first max_feasible, a grasp clear of that distance goes before a nearly as
     good one beside a wall; the set of those first candidates does not change."""
-    from fvitgrasp.geometry.pointcloud import estimate_normals
-    from fvitgrasp.sim.grasping import GripperCollisionChecker, search_grasps
+    from fvitgrasp.sim.grasping import search_grasps
 
-    scenario = Scenario("004_sugar_box", 0)
-    bin1 = scenario.bins[0]
-    floor_z = bin1.X_WB()[2, 3] + bin1.floor_height
-    cloud = _box_cloud(size=(0.05, 0.09, 0.08), centre=bin1.X_WB()[:3, 3] + [0.0, 0.0, bin1.floor_height + 0.04])
-    cloud = cloud[cloud[:, 2] > floor_z + 0.004]
-    normals = estimate_normals(cloud, 12, viewpoint_W=cloud.mean(axis=0) + [0.0, 0.0, 1.0])
-    checker = GripperCollisionChecker(scenario)
+    scenario, bin1, cloud, normals, checker = _box_standing_in_bin1()
     plain = search_grasps(cloud, normals, scenario, bin1.name, np.random.default_rng(0), checker,
                           settings=GraspSearchSettings(near_wall_weight=0.0))
     best = plain.X_WG[0]

@@ -67,6 +67,7 @@ def handle(args: argparse.Namespace) -> int:
         _scenario,
         check_settings,
         parse_objects,
+        record_settings,
         run_settings,
         trial_plan,
     )
@@ -88,10 +89,10 @@ def handle(args: argparse.Namespace) -> int:
     episodes_path = out / "episodes.json"
     settings = {method: run_settings(args, method) for method in METHODS}
     for method in METHODS:  # checked before the detector loads and compiles, recorded once it did
-        check_settings(out, settings[method], episodes_path, record=False)
+        check_settings(out, settings[method], episodes_path)
     proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
     for method in METHODS:
-        check_settings(out, settings[method], episodes_path)
+        record_settings(out, settings[method])
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
     plan = trial_plan(objects, args.trials, args.seed)

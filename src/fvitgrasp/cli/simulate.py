@@ -195,9 +195,9 @@ def handle(args) -> int:
     episodes_path, summary_path = out / "episodes.json", out / "summary.json"
     settings = run_settings(args, args.method)
     # checked before the detector loads and compiles (~20 s), recorded once it did
-    check_settings(out, settings, episodes_path, record=False)
-    proposer = _proposer(args)
     check_settings(out, settings, episodes_path)
+    proposer = _proposer(args)
+    record_settings(out, settings)
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
 
@@ -302,13 +302,14 @@ def run_settings(args, method: str) -> dict:
     return settings
 
 
-def check_settings(out: Path, settings: dict, episodes_path: Path, record: bool = True) -> None:
-    """Refuse to add episodes run with other settings to an output folder (naming them);
-    record the settings of a new folder (unless ``record`` is False: check only). One file
-    per method, so both methods share a folder."""
-    from fvitgrasp.sim.episode import write_json
+def _settings_path(out: Path, settings: dict) -> Path:
+    return out / f"settings_{settings['method']}.json"  # one file per method: both share a folder
 
-    path = out / f"settings_{settings['method']}.json"
+
+def check_settings(out: Path, settings: dict, episodes_path: Path) -> None:
+    """Refuse to add episodes run with other settings to an output folder (naming them);
+    :func:`record_settings` writes them once the run can start."""
+    path = _settings_path(out, settings)
     if path.is_file():
         try:
             old = json.loads(path.read_text())
@@ -319,8 +320,13 @@ def check_settings(out: Path, settings: dict, episodes_path: Path, record: bool 
             raise ValueError(f"{out} holds {settings['method']} episodes run with other settings "
                              f"({', '.join(f'{k}: {old.get(k)!r} there, {settings.get(k)!r} now' for k in changed)}); "
                              "use another --out or the same settings")
-    if record:
-        write_json(path, settings)
+
+
+def record_settings(out: Path, settings: dict) -> None:
+    """Record ``settings`` beside the episodes (see :func:`check_settings`)."""
+    from fvitgrasp.sim.episode import write_json
+
+    write_json(_settings_path(out, settings), settings)
 
 
 def _generate(args, objects) -> int:
