@@ -216,3 +216,58 @@ def test_bad_dtypes_are_refused_saying_what_is_expected():
         GraspDetector(model, "rect", 64, 200, dtype="fp16")
     with pytest.raises(ValueError, match="needs fast=True"):
         GraspDetector(model, "rect", 64, 200, dtype="bf16", fast=False)
+
+
+def _zoom_detector(rect_input: GraspRects, img_size=64, crop_size=128) -> GraspDetector:
+    vec = encode_targets(rect_input, "rect_cossin", (img_size, img_size))[0]
+    return GraspDetector(ConstantModel(vec), "rect_cossin", img_size, crop_size,
+                         metadata={"crop_centre": "grasp"})
+
+
+def test_a_refiner_predicts_on_a_crop_about_the_first_stages_centre():
+    # first stage: a rectangle at scene (319.5 - 80.625, 239.5 + 69.375) (see above)
+    first = _constant_detector(GraspRects([10.0, 50.0, -1.2, 12.0, 6.0]), "rect_cossin")
+    # zoom: 128 scene px -> 64 input px (2 scene px each); its answer sits 8 input px right of
+    # its input's centre, at another angle and size
+    zoom = _zoom_detector(GraspRects([31.5 + 8, 31.5, 0.4, 20.0, 5.0]))
+    det = GraspDetector(first.model, "rect_cossin", 64, 240, refiner=zoom)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    coarse = first.predict(rgb)
+    refined = det.predict(rgb)
+    cx, cy = coarse.centers[0]
+    assert refined.allclose(GraspRects([cx + 16, cy, 0.4, 40.0, 10.0]), atol=1e-3), refined
+    # the same through predict_about, and two images with two centres
+    about = zoom.predict_about([rgb, rgb], [(cx, cy), (100.0, 50.0)])
+    assert about[0].allclose(refined, atol=1e-6)
+    assert about[1].allclose(GraspRects([116.0, 50.0, 0.4, 40.0, 10.0]), atol=1e-3)
+
+
+def test_a_zoom_detector_alone_and_a_refiner_that_is_not_one_are_refused():
+    zoom = _zoom_detector(GraspRects([31.5, 31.5, 0.0, 20.0, 5.0]))
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    with pytest.raises(ValueError, match="zoom detector .*refines another detector"):
+        zoom.predict(rgb)
+    first = _constant_detector(GraspRects([31.5, 31.5, 0.0, 16.0, 8.0]), "rect")
+    with pytest.raises(ValueError, match="predict_about is for a zoom detector"):
+        first.predict_about([rgb], [(1.0, 2.0)])
+    with pytest.raises(ValueError, match="refiner must be a zoom GraspDetector"):
+        GraspDetector(first.model, "rect", 64, 240, refiner=first)
+    with pytest.raises(ValueError, match="2 centres"):
+        zoom.predict_about([rgb], [(1.0, 2.0), (3.0, 4.0)])
+
+
+def test_refiner_checkpoints_load_by_path_and_auto_means_none_for_own_checkpoints(tmp_path):
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    first = save_checkpoint(tmp_path / "first.safetensors", model,
+                            {"head_type": "rect_cossin", "img_size": 64, "crop_size": 200})
+    zoom = save_checkpoint(tmp_path / "zoom.safetensors", model,
+                           {"head_type": "rect_cossin", "img_size": 64, "crop_size": 96, "crop_centre": "grasp"})
+    assert GraspDetector.from_checkpoint(first).refiner is None  # "auto": not a shipped checkpoint
+    det = GraspDetector.from_checkpoint(first, refiner=zoom)
+    assert det.refiner is not None and det.refiner.is_zoom and det.refiner.crop_size == 96
+    rgb = np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    coarse = GraspDetector.from_checkpoint(first).predict(rgb)
+    assert det.predict(rgb).allclose(det.refiner.predict_about([rgb], [tuple(coarse.centers[0])])[0])
+    with pytest.raises(ValueError, match="not a zoom checkpoint"):
+        GraspDetector.from_checkpoint(first, refiner=first)

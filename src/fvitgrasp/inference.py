@@ -7,10 +7,17 @@ runs the network, decodes the head's output (:func:`~fvitgrasp.models.encoding.d
 and carries the rectangle back through the inverse of that map. So a prediction can be drawn
 on, or compared with labels of, the image that was passed in.
 
+Two stages (a *refiner*): a zoom model (trained with ``--crop-centre grasp``) sees a crop of
+the scene about the first stage's predicted centre, at a finer scale, and its rectangle
+replaces the first stage's. The first stage finds the object in the whole image; the second
+places the jaws, whose few pixels across decide the rectangle metric. The shipped
+``drake-bin`` comes with its zoom model ``drake-bin-zoom`` (see docs/drake-bin.md).
+
 Example::
 
     det = GraspDetector.from_checkpoint("runs/s/best.safetensors")
     rects = det.predict(rgb)        # GraspRects with one row (cx, cy, theta, w, h)
+    det = GraspDetector.from_checkpoint("runs/s/best.safetensors", refiner="runs/zoom/best.safetensors")
 """
 
 from __future__ import annotations
@@ -101,6 +108,11 @@ class GraspDetector:
     its held-out set, see docs/models.md) or ``"auto"`` (bf16 where the device computes it
     natively, :func:`native_bf16`, else fp32). ``fast=False`` runs the faithful model in
     fp32 (``"auto"`` then means fp32; ``"bf16"`` is refused).
+
+    ``refiner`` is a second, zoom detector (its checkpoint's ``crop_centre`` is ``"grasp"``):
+    :meth:`predict_batch` then returns its rectangle, predicted on a crop about this
+    detector's predicted centre (:meth:`predict_about`). A zoom detector on its own has no
+    centre to crop about, so its :meth:`predict_batch` is refused.
     """
 
     def __init__(
@@ -114,6 +126,7 @@ class GraspDetector:
         fast: bool = True,
         compile: bool = False,
         dtype: str = "fp32",
+        refiner: "GraspDetector | None" = None,
     ) -> None:
         import time
 
@@ -125,6 +138,15 @@ class GraspDetector:
         self.img_size = int(img_size)
         self.crop_size = None if crop_size is None else int(crop_size)
         self.metadata = dict(metadata or {})
+        self.crop_centre = str(self.metadata.get("crop_centre", "image"))
+        if self.crop_centre not in ("image", "grasp"):
+            raise ValueError(f"crop_centre must be 'image' or 'grasp', found {self.crop_centre!r}")
+        if refiner is not None and (not isinstance(refiner, GraspDetector) or refiner.crop_centre != "grasp"):
+            raise ValueError("refiner must be a zoom GraspDetector (a checkpoint trained with "
+                             "--crop-centre grasp)")
+        if refiner is not None and self.crop_centre == "grasp":
+            raise ValueError("a zoom detector cannot have a refiner: it is one itself")
+        self.refiner = refiner
         self.fast = bool(fast or compile)
         if not self.fast and dtype == "bf16":
             raise ValueError("dtype 'bf16' runs on the fast copy; it needs fast=True (the faithful model is fp32)")
@@ -137,6 +159,13 @@ class GraspDetector:
             t0 = time.perf_counter()
             self._compile()
             self.setup_s = time.perf_counter() - t0
+        if refiner is not None:
+            self.setup_s += refiner.setup_s
+
+    @property
+    def is_zoom(self) -> bool:
+        """Whether this detector is a zoom model (crops about a given centre)."""
+        return self.crop_centre == "grasp"
 
     def _compile(self) -> None:
         import warnings
@@ -155,25 +184,43 @@ class GraspDetector:
 
     @classmethod
     def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True,
-                        compile: bool = False, dtype: str = "fp32") -> "GraspDetector":
+                        compile: bool = False, dtype: str = "fp32",
+                        refiner: str | Path | None = "auto") -> "GraspDetector":
         """A checkpoint shipped in the package, by name (``"drake-bin"``; see
-        :mod:`fvitgrasp.pretrained`). An unknown name lists the known ones."""
+        :mod:`fvitgrasp.pretrained`), with its shipped zoom refiner unless ``refiner=None``.
+        An unknown name lists the known ones."""
         from fvitgrasp.pretrained import pretrained_path
 
-        return cls.from_checkpoint(pretrained_path(name), device, fast, compile, dtype)
+        pretrained_path(name)  # an unknown name is refused here, listing the known ones
+        return cls.from_checkpoint(name, device, fast, compile, dtype, refiner)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
-                        fast: bool = True, compile: bool = False, dtype: str = "fp32") -> "GraspDetector":
+                        fast: bool = True, compile: bool = False, dtype: str = "fp32",
+                        refiner: str | Path | None = "auto") -> "GraspDetector":
         """Load a checkpoint written by training (or by
         :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
 
+        ``refiner``: a zoom checkpoint (path or shipped name) to refine this one's
+        predictions, ``None`` for none, or ``"auto"``: the shipped refiner of a shipped
+        checkpoint (:data:`fvitgrasp.pretrained.REFINERS`), none for any other.
         A checkpoint without a recorded ``crop_size`` is fed the largest centred square.
         """
-        from fvitgrasp.models.checkpoint_io import load_checkpoint
-        from fvitgrasp.pretrained import resolve_checkpoint
+        from fvitgrasp.pretrained import default_refiner, resolve_checkpoint
 
-        path = resolve_checkpoint(path)
+        if refiner == "auto":
+            refiner = default_refiner(path)
+        zoom = None if refiner is None else cls.from_checkpoint(refiner, device, fast, compile, dtype, None)
+        if zoom is not None and not zoom.is_zoom:
+            raise ValueError(f"refiner {refiner}: not a zoom checkpoint (trained with crop_centre "
+                             f"{zoom.crop_centre!r}; a refiner is trained with --crop-centre grasp)")
+        return cls._load(resolve_checkpoint(path), device, fast, compile, dtype, zoom)
+
+    @classmethod
+    def _load(cls, path: Path, device, fast: bool, compile: bool, dtype: str,
+              refiner: "GraspDetector | None") -> "GraspDetector":
+        from fvitgrasp.models.checkpoint_io import load_checkpoint
+
         if not path.exists():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
         model, metadata = load_checkpoint(path, map_location="cpu")
@@ -187,42 +234,73 @@ class GraspDetector:
                 raise ValueError(f"checkpoint {path}: non-square img_size {img_size} not supported")
             img_size = img_size[0]
         return cls(model, head_type, int(img_size), metadata.get("crop_size"), device, metadata, fast, compile,
-                   dtype)
+                   dtype, refiner)
 
-    def input_map(self, image_size: tuple[int, int]) -> np.ndarray:
-        """(3, 3) map of pixels of an image of ``(W, H)`` -> model-input pixels."""
+    def input_map(self, image_size: tuple[int, int], centre: tuple[float, float] | None = None) -> np.ndarray:
+        """(3, 3) map of pixels of an image of ``(W, H)`` -> model-input pixels (a zoom
+        detector's crop about ``centre``, image pixels)."""
+        if self.is_zoom and centre is None:
+            raise ValueError("a zoom detector crops about a centre: give centre=(x, y)")
         crop = self.crop_size if self.crop_size is not None else min(image_size)
-        return input_affine(image_size, self.img_size, crop)
+        return input_affine(image_size, self.img_size, crop, centre if self.is_zoom else None)
 
-    def preprocess(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def preprocess(self, rgb: np.ndarray, centre: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The model-input image (uint8, ``img_size`` square) and the map that made it."""
         height, width = rgb.shape[:2]
-        A = self.input_map((width, height))
+        A = self.input_map((width, height), centre)
         image, _ = apply_affine(rgb, GraspRects.empty(), A, (self.img_size, self.img_size))
         return image, A
 
     @torch.no_grad()  # not inference_mode: the compiled graph was made under no_grad, and
     # inference_mode fails its guards (a slower second compile, 17 instead of 12 ms per image)
-    def predict_batch(self, images: Sequence[np.ndarray], batch_size: int = 16) -> list[GraspRects]:
-        """One :class:`GraspRects` (one row) per image, each in its own image's pixels.
-
-        Images may differ in size; they are run ``batch_size`` at a time.
-        """
-        if isinstance(images, np.ndarray):
-            raise ValueError("predict_batch takes a list of (H, W, 3) uint8 images; use predict() for one")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, found {batch_size}")
-        checked = [check_rgb(img, f"images[{i}]") for i, img in enumerate(images)]
+    def _run(self, images: list[np.ndarray], centres, batch_size: int) -> list[GraspRects]:
         results: list[GraspRects] = []
         size = (self.img_size, self.img_size)
-        for start in range(0, len(checked), batch_size):
-            chunk = [self.preprocess(img) for img in checked[start:start + batch_size]]
+        for start in range(0, len(images), batch_size):
+            chunk = [self.preprocess(img, None if centres is None else centres[start + j])
+                     for j, img in enumerate(images[start:start + batch_size])]
             x = images_to_tensor(np.stack([inp for inp, _ in chunk])).to(self.device)
             out = self._forward(x).float().cpu().numpy()
             pred = decode_outputs(out, self.head_type, size)
             for j, (_, A) in enumerate(chunk):
                 results.append(pred[[j]].transformed(np.linalg.inv(A)))
         return results
+
+    @staticmethod
+    def _checked(images: Sequence[np.ndarray], batch_size: int) -> list[np.ndarray]:
+        if isinstance(images, np.ndarray):
+            raise ValueError("predict_batch takes a list of (H, W, 3) uint8 images; use predict() for one")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, found {batch_size}")
+        return [check_rgb(img, f"images[{i}]") for i, img in enumerate(images)]
+
+    def predict_batch(self, images: Sequence[np.ndarray], batch_size: int = 16) -> list[GraspRects]:
+        """One :class:`GraspRects` (one row) per image, each in its own image's pixels.
+
+        Images may differ in size; they are run ``batch_size`` at a time. With a refiner,
+        each rectangle is the refiner's, predicted about this detector's centre.
+        """
+        if self.is_zoom:
+            raise ValueError("this is a zoom detector (trained with --crop-centre grasp): it refines "
+                             "another detector's prediction (GraspDetector.from_checkpoint(first, "
+                             "refiner=this)) or predicts about given centres (predict_about)")
+        checked = self._checked(images, batch_size)
+        coarse = self._run(checked, None, batch_size)
+        if self.refiner is None:
+            return coarse
+        return self.refiner.predict_about(checked, [tuple(r.centers[0]) for r in coarse], batch_size)
+
+    def predict_about(self, images: Sequence[np.ndarray], centres: Sequence[tuple[float, float]],
+                      batch_size: int = 16) -> list[GraspRects]:
+        """A zoom detector's rectangles, one per image, each predicted on the crop about its
+        ``centres`` entry (image pixels), in the image's own pixels."""
+        if not self.is_zoom:
+            raise ValueError("predict_about is for a zoom detector (crop_centre 'grasp'); this one sees "
+                             "the whole image: use predict_batch")
+        checked = self._checked(images, batch_size)
+        if len(centres) != len(checked):
+            raise ValueError(f"predict_about: {len(checked)} images but {len(centres)} centres")
+        return self._run(checked, [(float(x), float(y)) for x, y in centres], batch_size)
 
     def predict(self, rgb: np.ndarray) -> GraspRects:
         """The predicted grasp rectangle of one ``(H, W, 3)`` uint8 RGB image, in its pixels."""

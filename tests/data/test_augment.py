@@ -144,3 +144,15 @@ def test_bad_arguments():
         center_crop_affine((10, 10), (5, 5), (0, 5))
     with pytest.raises(ValueError, match="image must be"):
         warp_image(np.zeros((4, 4, 2), np.uint8), np.eye(3), (4, 4))
+
+
+def test_a_crop_about_a_point_puts_that_point_at_the_output_centre():
+    A = center_crop_affine((640, 480), (128, 128), (64, 64), centre=(100.0, 400.0))
+    np.testing.assert_allclose(apply_affine_to_points(A, np.array([[100.0, 400.0], [164.0, 400.0]])),
+                               [[31.5, 31.5], [63.5, 31.5]], atol=1e-9)  # half a crop right: the edge
+    rng = np.random.default_rng(0)
+    B = random_affine(rng, (640, 480), (64, 64), max_rotation_deg=0, max_translation_px=0,
+                      crop_size=(128, 128), centre=(100.0, 400.0))
+    np.testing.assert_allclose(B, A, atol=1e-12)
+    with pytest.raises(ValueError, match="centre must be"):
+        center_crop_affine((640, 480), (128, 128), (64, 64), centre=(1.0, float("nan")))

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from fvitgrasp.data.cornell import CornellDataset
+from fvitgrasp.geometry.rects import apply_affine_to_points
 from fvitgrasp.training.config import TrainConfig
 from fvitgrasp.training.data import GraspTrainingSet, InputGeometry, split_indices
 from fvitgrasp.training.module import GraspLitModule, warmup_cosine
@@ -147,3 +148,30 @@ def test_output_bias_starts_at_the_mean_training_target(cornell_sample_dir):
         for i in idx]).mean(axis=0)
     np.testing.assert_allclose(model.head.mlp[-1].bias.detach().numpy(), expected, rtol=1e-5, atol=1e-6)
     assert 0.3 < expected[0] < 0.7 and 0.3 < expected[1] < 0.7  # the crop's middle, not its corner
+
+
+def test_grasp_centred_samples_crop_about_the_drawn_positive(cornell_sample_dir):
+    from fvitgrasp.training.config import AugmentConfig
+    from fvitgrasp.training.data import GraspEvaluationSet
+
+    ds = CornellDataset(cornell_sample_dir)
+    geometry = InputGeometry(64, 128, "grasp")
+    still = GraspTrainingSet(ds, np.arange(3), geometry, "rect",
+                             AugmentConfig(max_rotation_deg=0, max_translation_px=0), positive="first")
+    for i in range(3):
+        _, rect = still.sample(i, np.random.default_rng(i))
+        np.testing.assert_allclose(rect.centers[0], [31.5, 31.5], atol=1e-6)  # first positive, centred
+    moved = GraspTrainingSet(ds, np.arange(3), geometry, "rect",
+                             AugmentConfig(max_rotation_deg=0, max_translation_px=20, zoom_range=(1.0, 1.0)),
+                             positive="first")
+    offsets = np.array([moved.sample(0, np.random.default_rng(k))[1].centers[0] - 31.5 for k in range(20)])
+    assert np.abs(offsets).max() <= 10 + 1e-6  # 20 scene px = 10 input px at 128 -> 64
+    assert np.abs(offsets).max() > 3  # but shifted
+    # validation: a fixed offset per scene, the same every epoch, about the first positive
+    val = GraspEvaluationSet(ds, np.arange(3), geometry, centre_offset_px=20)
+    A0, A1 = val[0]["A"], val[0]["A"]
+    np.testing.assert_allclose(A0, A1)
+    centre = apply_affine_to_points(A0, ds[0].positives.centers[:1])[0]
+    assert np.all(np.abs(centre - 31.5) <= 10 + 1e-6)
+    with pytest.raises(ValueError, match="needs the point to crop about"):
+        geometry.affine((640, 480))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
+
 DESCRIPTION = """\
 Score a checkpoint with the Cornell rectangle metric (a prediction is correct when some
 positive rectangle has an angle difference < 30 deg and an IoU > 0.25 with it), on the
@@ -26,6 +28,7 @@ examples:
   fvitgrasp evaluate runs/s/best.safetensors --dataset /data/cornell --out report.json --figures fig/
   fvitgrasp evaluate runs/s5 --dataset /data/cornell --split kfold --out kfold.json
   fvitgrasp evaluate drake-bin --dataset data/synth_test --split all --out synth.json
+  fvitgrasp evaluate drake-bin --refiner none --dataset data/synth_test --split all   # first stage alone
 """
 
 
@@ -55,6 +58,7 @@ def register(subparsers) -> None:
                    help="arithmetic of the inference copy: fp32, bf16 (weights cast once), or auto "
                    "(bf16 where the device computes it natively); scores the precision a station "
                    "would run (default: fp32)")
+    add_refiner_argument(p)
     p.add_argument("--out", default=None, metavar="REPORT.json", help="write the JSON report here (default: none)")
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="write successes.png / failures.png example grids here (default: none)")
@@ -84,6 +88,7 @@ def handle(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         device=args.device,
         dtype=args.dtype,
+        refiner=refiner_value(args.refiner),
         figures_dir=args.figures,
         n_figures=args.n_figures,
         progress=not args.no_progress,
@@ -93,6 +98,8 @@ def handle(args: argparse.Namespace) -> int:
             print(f"fold {fold['fold']}: accuracy {fold['accuracy']:.4f} "
                   f"({fold['n_success']}/{fold['n_images']})")
     spread = f" +- {report['accuracy_std']:.4f} over {len(report['folds'])} folds" if len(report["folds"]) > 1 else ""
+    if report.get("refiner"):
+        print(f"refined by {report['refiner']}")
     print(f"split {report['split']}: accuracy {report['accuracy']:.4f}{spread} "
           f"({report['n_success']}/{report['n_images']} images)")
     if "centre_on_object" in report:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -19,6 +21,7 @@ def register(subparsers) -> None:
     p.add_argument("image", metavar="IMAGE", help="RGB image file")
     p.add_argument("--out", default=None, metavar="X.png", help="write the drawn image here (default: none)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    add_refiner_argument(p)
     p.add_argument("--json", action="store_true",
                    help="print the rectangle as one JSON object {cx, cy, theta, w, h} (theta in "
                    "radians, the rest in image pixels) instead of text (default: text)")
@@ -44,7 +47,8 @@ def handle(args: argparse.Namespace) -> int:
 
     check_device(args.device)
     rgb = read_rgb(args.image)
-    detector = GraspDetector.from_checkpoint(args.checkpoint, device=args.device)
+    detector = GraspDetector.from_checkpoint(args.checkpoint, device=args.device,
+                                             refiner=refiner_value(args.refiner))
     rect = detector.predict(rgb)
     cx, cy, theta, w, h = (float(v) for v in rect.array[0])
     if args.json:

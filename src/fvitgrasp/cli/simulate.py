@@ -30,6 +30,8 @@ import json
 import sys
 from pathlib import Path
 
+from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
+
 OBJECTS_HELP = ("003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustard_bottle, "
                 "009_gelatin_box, 010_potted_meat_can")
 
@@ -50,6 +52,7 @@ def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | N
     p.add_argument("--detector-dtype", choices=("fp32", "bf16", "auto"), default="auto",
                    help="hybrid: the detector's arithmetic; auto is bf16 where the device computes it "
                         "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32 (default auto)")
+    add_refiner_argument(p, "--detector-refiner", "hybrid: ")
     p.add_argument("--margin-px", type=float, default=12.0,
                    help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
     p.add_argument("--min-region-points", type=int, default=15,
@@ -292,10 +295,15 @@ def run_settings(args, method: str) -> dict:
         import torch
 
         from fvitgrasp.inference import resolve_dtype
-        from fvitgrasp.pretrained import resolve_checkpoint
+        from fvitgrasp.pretrained import default_refiner, resolve_checkpoint
 
-        detector = resolve_checkpoint(args.detector or DEFAULT_DETECTOR)
+        name = args.detector or DEFAULT_DETECTOR
+        detector = resolve_checkpoint(name)
+        refiner = refiner_value(args.detector_refiner)
+        refiner = default_refiner(name) if refiner == "auto" else refiner
         settings.update(detector=hashlib.sha256(Path(detector).read_bytes()).hexdigest(),
+                        detector_refiner=None if refiner is None else
+                        hashlib.sha256(resolve_checkpoint(refiner).read_bytes()).hexdigest(),
                         detector_dtype=resolve_dtype(args.detector_dtype, torch.device(args.detector_device)),
                         margin_px=args.margin_px, min_region_points=args.min_region_points,
                         region_seeds=args.region_seeds)
@@ -393,7 +401,8 @@ def _proposer(args, method: str | None = None):
         print(f"compiling the detector {args.detector} (torch.compile, once per process; "
               "--no-detector-compile skips it) ...", file=sys.stderr, flush=True)
     detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_,
-                                             dtype=args.detector_dtype)
+                                             dtype=args.detector_dtype,
+                                             refiner=refiner_value(args.detector_refiner))
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     if compile_:
         print(f"detector: {detector.backend} {detector.dtype} ({detector.setup_s:.1f} s to compile)", file=sys.stderr,

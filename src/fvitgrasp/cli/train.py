@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from fvitgrasp.training.config import HEAD_TYPES, LOSSES, POSITIVE_MODES, SPLIT_MODES, AugmentConfig, TrainConfig
+from fvitgrasp.training.config import (
+    CROP_CENTRES,
+    HEAD_TYPES,
+    LOSSES,
+    POSITIVE_MODES,
+    SPLIT_MODES,
+    AugmentConfig,
+    TrainConfig,
+)
 
 DESCRIPTION = """\
 Train a grasp-rectangle detector (FViT-Grasp: LITv2 backbone + regression head) on a dataset
@@ -60,6 +68,11 @@ def register(subparsers) -> None:
     g.add_argument("--crop-size", type=int, default=defaults.crop_size,
                    help="side of the square centre crop of the scene that is resized to the input, "
                    f"in scene pixels (default: {defaults.crop_size})")
+    g.add_argument("--crop-centre", choices=CROP_CENTRES, default=defaults.crop_centre,
+                   help="where that crop is centred: image (a detector on its own) or grasp (a zoom "
+                   "model that refines a first stage: crops about a random positive, shifted by "
+                   "--max-translation; give it to a detector as its refiner, e.g. `fvitgrasp evaluate "
+                   f"COARSE --refiner ZOOM`) (default: {defaults.crop_centre})")
     g.add_argument("--pretrained", default=None, metavar="PATH",
                    help="official LITv2 ImageNet checkpoint (litv2_s.pth) to initialise the "
                    "backbone (default: train from scratch)")
@@ -97,6 +110,9 @@ def register(subparsers) -> None:
     g.add_argument("--colour-jitter", type=float, default=aug.colour_jitter,
                    help="random brightness / contrast / saturation factors in [1-j, 1+j] and hue in "
                    f"[-j/4, j/4] (default: {aug.colour_jitter:g}, off)")
+    g.add_argument("--max-translation", type=float, default=aug.max_translation_px, metavar="PX",
+                   help="random shift of the crop window, uniform in +-PX scene pixels on each axis "
+                   f"(default: {aug.max_translation_px:g})")
     g.add_argument("--no-augment", action="store_true",
                    help="train on the deterministic centre crop (default: random rotation, "
                    f"translation, zoom: +-{aug.max_rotation_deg:g} deg, "
@@ -165,9 +181,11 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         object_ids=args.object_ids,
         skip_ungraspable=args.skip_ungraspable,
         positive=args.positive,
-        augment=AugmentConfig(enabled=not args.no_augment, colour_jitter=args.colour_jitter),
+        augment=AugmentConfig(enabled=not args.no_augment, colour_jitter=args.colour_jitter,
+                              max_translation_px=args.max_translation),
         img_size=args.img_size,
         crop_size=args.crop_size,
+        crop_centre=args.crop_centre,
         pretrained=args.pretrained,
         init=args.init,
         deform_impl=args.deform_impl,

@@ -7,8 +7,9 @@ warps the image (Pillow's affine resampling) and maps the rectangles
 (:meth:`GraspRects.transformed`), so image and labels cannot drift apart.
 
 - :func:`center_crop_affine`: the deterministic map for evaluation and inference: a crop
-  centred in the *image* (never on the labels), resized to the model's input.
-- :func:`random_affine`: the training map: the same centre crop, jittered by a random
+  centred in the *image* (never on the labels), resized to the model's input; or centred
+  on a given point (a zoom model's crop about a first stage's prediction).
+- :func:`random_affine`: the training map: the same crop, jittered by a random
   rotation about the crop centre, a translation of the crop window and a zoom.
 - :func:`apply_affine`: warp an image and its rectangles with a map.
 
@@ -72,20 +73,34 @@ def _default_crop(image_size: tuple[float, float], out_size: tuple[float, float]
     return out_size[0] * scale, out_size[1] * scale
 
 
+def _crop_centre(image: tuple[float, float], centre) -> tuple[float, float]:
+    if centre is None:
+        return _centre(image)
+    try:
+        x, y = (float(v) for v in centre)
+    except (TypeError, ValueError):
+        raise ValueError(f"centre must be (x, y) in source pixels, found {centre!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"centre must be finite, found {centre!r}")
+    return x, y
+
+
 def center_crop_affine(
-    image_size: tuple[int, int], crop_size: tuple[int, int], out_size: tuple[int, int]
+    image_size: tuple[int, int], crop_size: tuple[int, int], out_size: tuple[int, int],
+    centre: tuple[float, float] | None = None,
 ) -> np.ndarray:
-    """(3, 3) map: crop ``crop_size = (cw, ch)`` centred in an image of ``image_size = (W, H)``,
-    resized to ``out_size = (w, h)``.
+    """(3, 3) map: crop ``crop_size = (cw, ch)`` centred in an image of ``image_size = (W, H)``
+    (or on ``centre = (x, y)``, source pixels), resized to ``out_size = (w, h)``.
 
     The crop window's edges land on the output's edges: the source x range
-    ``[Cx - cw/2, Cx + cw/2]`` (``Cx = (W - 1) / 2``) goes to ``[-0.5, w - 0.5]``.
-    Deterministic and independent of any label, so it is the evaluation/inference map.
+    ``[Cx - cw/2, Cx + cw/2]`` (``Cx = (W - 1) / 2`` by default) goes to ``[-0.5, w - 0.5]``.
+    Deterministic and independent of any label, so it is the evaluation/inference map; a
+    window reaching past the image is filled with black when warped.
     """
     image = _size(image_size, "image_size")
     crop = _size(crop_size, "crop_size")
     out = _size(out_size, "out_size")
-    ci, co = _centre(image), _centre(out)
+    ci, co = _crop_centre(image, centre), _centre(out)
     return translation(*co) @ scaling(out[0] / crop[0], out[1] / crop[1]) @ translation(-ci[0], -ci[1])
 
 
@@ -97,15 +112,17 @@ def random_affine(
     max_translation_px: float = 0.0,
     zoom_range: tuple[float, float] = (1.0, 1.0),
     crop_size: tuple[int, int] | None = None,
+    centre: tuple[float, float] | None = None,
 ) -> np.ndarray:
-    """A random (3, 3) training map: the centre crop of :func:`center_crop_affine`, jittered.
+    """A random (3, 3) training map: the crop of :func:`center_crop_affine`, jittered.
 
     Draws, from ``rng`` in this order: a rotation angle uniform in
     ``[-max_rotation_deg, max_rotation_deg]`` about the crop centre, a translation of the
     crop window uniform in ``[-max_translation_px, max_translation_px]`` on each axis
     (source pixels), and a zoom factor uniform in ``zoom_range`` (> 1 magnifies).
     ``crop_size`` defaults to the largest centred crop with the output's aspect ratio (so
-    with ``image_size == out_size`` the map is a pure jitter about the image centre).
+    with ``image_size == out_size`` the map is a pure jitter about the image centre);
+    ``centre`` moves the crop from the image's centre to that point (source pixels).
 
     ``A = T(c_out) S_crop Z R(phi) T(-(c_img + t))``.
     """
@@ -123,7 +140,7 @@ def random_affine(
     phi = math.radians(float(rng.uniform(-max_rotation_deg, max_rotation_deg)))
     tx, ty = (float(v) for v in rng.uniform(-max_translation_px, max_translation_px, size=2))
     zoom = float(rng.uniform(zmin, zmax))
-    ci, co = _centre(image), _centre(out)
+    ci, co = _crop_centre(image, centre), _centre(out)
     return (
         translation(*co)
         @ scaling(zoom * out[0] / crop[0], zoom * out[1] / crop[1])

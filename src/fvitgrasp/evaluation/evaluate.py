@@ -195,6 +195,7 @@ def evaluate(
     batch_size: int = 16,
     device: str = "cpu",
     dtype: str = "fp32",
+    refiner: str | Path | None = "auto",
     figures_dir: str | Path | None = None,
     n_figures: int = 8,
     progress: bool = True,
@@ -209,7 +210,10 @@ def evaluate(
     ``fold``, ``predicted`` (cx, cy, theta, w, h in scene pixels), ``success``,
     ``best_iou``, ``angle_diff_deg`` (smallest to any positive),
     ``angle_diff_deg_at_best_iou``), thresholds, ``dtype`` (the inference arithmetic,
-    :class:`~fvitgrasp.inference.GraspDetector`'s), ``figures`` and ``warnings``.
+    :class:`~fvitgrasp.inference.GraspDetector`'s), ``refiner`` (the zoom checkpoint that
+    refined each prediction, ``None`` without one; ``refiner="auto"`` takes a shipped
+    detector's shipped refiner, see :meth:`~fvitgrasp.inference.GraspDetector.from_checkpoint`),
+    ``figures`` and ``warnings``.
 
     On a synthetic (Drake) dataset, whose scenes carry an object mask and whose manifest
     names each scene's object, each image also gets ``centre_on_object`` (the predicted
@@ -219,6 +223,7 @@ def evaluate(
     """
     from fvitgrasp.data.cornell import CornellDataset
     from fvitgrasp.inference import GraspDetector
+    from fvitgrasp.pretrained import default_refiner
     from fvitgrasp.training.data import split_indices
 
     if split is not None and split not in SPLITS:
@@ -228,6 +233,9 @@ def evaluate(
     if isinstance(n_figures, bool) or not isinstance(n_figures, (int, np.integer)) or n_figures < 1:
         raise ValueError(f"n_figures must be an integer >= 1, found {n_figures!r}")
     paths = _fold_checkpoints(checkpoint)
+    refiner_used = refiner
+    if refiner == "auto":  # a shipped detector's shipped refiner, asked for by name or by file
+        refiner_used = default_refiner(checkpoint) if isinstance(checkpoint, (str, Path)) else None
     if split != "kfold" and len(paths) != 1:
         what = "the folder holds" if isinstance(checkpoint, (str, Path)) else "found"
         raise ValueError(
@@ -268,7 +276,7 @@ def evaluate(
     seen_folds: set[int] = set()
     resolved_split = split
     for path in paths:
-        detector = GraspDetector.from_checkpoint(path, device=device, dtype=dtype)
+        detector = GraspDetector.from_checkpoint(path, device=device, dtype=dtype, refiner=refiner_used)
         meta = detector.metadata
         if split == "all":
             indices = np.arange(len(dataset))
@@ -347,6 +355,7 @@ def evaluate(
         "dataset": str(dataset_root),
         "checkpoints": [str(p) for p in paths],
         "dtype": detector.dtype,
+        "refiner": None if refiner_used is None else str(refiner_used),
         "accuracy": float(np.mean(accuracies)),
         "accuracy_std": float(np.std(accuracies)) if len(accuracies) > 1 else 0.0,
         "n_images": len(all_images),

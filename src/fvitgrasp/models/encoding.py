@@ -159,14 +159,17 @@ def crop_side(image_size: tuple[int, int], crop_size: int) -> int:
     return min(int(crop_size), width, height)
 
 
-def input_affine(image_size: tuple[int, int], img_size: int, crop_size: int) -> np.ndarray:
+def input_affine(image_size: tuple[int, int], img_size: int, crop_size: int,
+                 centre: tuple[float, float] | None = None) -> np.ndarray:
     """(3, 3) map of scene pixels -> model-input pixels: square centre crop, then resize.
 
     ``image_size`` is the scene's ``(W, H)``; the crop side is :func:`crop_side` (clipped to
     the short side), so an image smaller than the training crop is covered without padding.
+    ``centre`` (scene pixels) centres the crop there instead of in the image: a zoom
+    model's input about a first stage's prediction (see :mod:`fvitgrasp.inference`).
     """
     side = crop_side(image_size, crop_size)
     return np.asarray(
-        center_crop_affine(tuple(image_size), (side, side), (int(img_size), int(img_size))),
+        center_crop_affine(tuple(image_size), (side, side), (int(img_size), int(img_size)), centre),
         dtype=np.float64,
     )

@@ -2,8 +2,11 @@
 
 ``drake-bin``: FViT-Grasp (``fvit_grasp_xs``, ``rect_cossin`` head) trained on scenes
 rendered in Drake (one YCB object dropped anywhere in the station's source bin, seen by
-that bin's camera); its model card is ``docs/drake-bin.md``. Stored as fp16 safetensors
-with the config in the header (a JSON copy beside it), loaded as float32.
+that bin's camera); its model card is ``docs/drake-bin.md``. ``drake-bin-zoom``: its
+second stage, the same model trained on crops about a grasp at the camera's full
+resolution, which refines ``drake-bin``'s rectangle (loaded with it by default, see
+:data:`REFINERS`). Stored as fp16 safetensors with the config in the header (a JSON copy
+beside it), loaded as float32.
 
 Wherever the command line takes a checkpoint path it also takes one of these names
 (``fvitgrasp evaluate drake-bin``, ``predict drake-bin``, ``simulate --detector drake-bin``);
@@ -15,12 +18,16 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["PRETRAINED", "pretrained_path", "resolve_checkpoint"]
+__all__ = ["PRETRAINED", "REFINERS", "default_refiner", "pretrained_path", "resolve_checkpoint"]
 
 PRETRAINED: dict[str, str] = {
     "drake-bin": "drake-bin.safetensors",
 }
 """Shipped checkpoints: name -> file in this package folder."""
+
+REFINERS: dict[str, str] = {}
+"""Shipped first-stage checkpoint -> the shipped zoom model that refines its predictions
+(:class:`fvitgrasp.inference.GraspDetector`'s ``refiner``)."""
 
 
 def pretrained_path(name: str) -> Path:
@@ -32,6 +39,21 @@ def pretrained_path(name: str) -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"pretrained checkpoint {name!r} is missing from the installed package ({path})")
     return path
+
+
+def default_refiner(name_or_path: str | Path) -> str | None:
+    """The shipped refiner of a shipped checkpoint (given by name or by its file's path),
+    ``None`` for any other checkpoint."""
+    text = str(name_or_path)
+    for name, refiner in REFINERS.items():
+        if text == name:
+            return refiner
+        try:
+            if Path(text).resolve() == pretrained_path(name).resolve():
+                return refiner
+        except (FileNotFoundError, OSError):
+            continue
+    return None
 
 
 def resolve_checkpoint(name_or_path: str | Path) -> Path:

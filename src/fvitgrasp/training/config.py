@@ -15,6 +15,10 @@ SPLIT_MODES = ("image", "object", "all")  # "all": no test fold (the test set is
 HEAD_TYPES = ("rect", "rect_cossin", "polygon")
 LOSSES = ("smooth_l1", "mse")
 POSITIVE_MODES = ("random", "nearest", "first")
+# where the input crop is centred: "image" (the scene's centre: a detector on its own) or
+# "grasp" (about a grasp: a zoom model that refines a first stage's prediction, trained on
+# crops about a random positive shifted by the augmentation's translation)
+CROP_CENTRES = ("image", "grasp")
 
 
 @dataclass
@@ -64,6 +68,7 @@ class TrainConfig:
     # model input
     img_size: int = 224
     crop_size: int = 360
+    crop_centre: str = "image"
     pretrained: str | None = None
     # a project checkpoint (path or shipped name, e.g. "drake-bin") whose weights start the
     # run: fine-tuning; its model, head and input size must be this run's
@@ -104,8 +109,12 @@ class TrainConfig:
             (self.loss in LOSSES, f"loss must be one of {LOSSES}, found {self.loss!r}"),
             (self.deform_impl in ("gather", "torchvision"),
              f"deform_impl must be 'gather' or 'torchvision', found {self.deform_impl!r}"),
+            (self.crop_centre in CROP_CENTRES,
+             f"crop_centre must be one of {CROP_CENTRES}, found {self.crop_centre!r}"),
             (self.positive in POSITIVE_MODES,
              f"positive must be one of {POSITIVE_MODES}, found {self.positive!r}"),
+            (self.augment.max_translation_px >= 0,
+             f"augment.max_translation_px must be >= 0, found {self.augment.max_translation_px}"),
             (0 <= self.augment.colour_jitter < 1,
              f"augment.colour_jitter must be in [0, 1), found {self.augment.colour_jitter}"),
             (0.0 <= self.val_fraction < 1.0,

@@ -94,14 +94,32 @@ def validation_split(
 
 @dataclass(frozen=True)
 class InputGeometry:
-    """How a scene image becomes a model input: square centre crop, then resize."""
+    """How a scene image becomes a model input: square crop, then resize.
+
+    ``crop_centre="image"``: the crop is centred in the scene (a detector on its own);
+    ``"grasp"``: about a point given per sample (a zoom model, see
+    :class:`~fvitgrasp.inference.GraspDetector`'s ``refiner``).
+    """
 
     img_size: int
     crop_size: int
+    crop_centre: str = "image"
 
-    def affine(self, image_size: tuple[int, int]) -> np.ndarray:
-        """(3, 3) map of scene pixels -> model-input pixels for a scene of ``(W, H)``."""
-        return input_affine(image_size, self.img_size, self.crop_size)
+    def affine(self, image_size: tuple[int, int], at: tuple[float, float] | None = None) -> np.ndarray:
+        """(3, 3) map of scene pixels -> model-input pixels for a scene of ``(W, H)``, the
+        crop about ``at`` (scene pixels; needed for ``crop_centre="grasp"``)."""
+        if self.crop_centre == "grasp" and at is None:
+            raise ValueError("a grasp-centred input geometry needs the point to crop about (at=)")
+        return input_affine(image_size, self.img_size, self.crop_size,
+                            at if self.crop_centre == "grasp" else None)
+
+    def centre_of(self, positives: GraspRects, k: int) -> tuple[float, float] | None:
+        """The crop centre for a sample that draws positive ``k``: that grasp's centre for a
+        grasp-centred geometry, ``None`` (the image's centre) otherwise."""
+        if self.crop_centre != "grasp":
+            return None
+        cx, cy = positives.centers[k]
+        return float(cx), float(cy)
 
     @property
     def out_size(self) -> tuple[int, int]:
@@ -180,6 +198,7 @@ class GraspTrainingSet(Dataset):
         height, width = rgb.shape[:2]
         positives = scene.positives
         k = int(rng.integers(len(positives))) if self.positive != "first" else 0
+        centre = self.geometry.centre_of(positives, k)
         if self.augment.enabled:
             side = crop_side((width, height), self.geometry.crop_size)
             for _ in range(self.max_redraws):
@@ -191,6 +210,7 @@ class GraspTrainingSet(Dataset):
                     max_translation_px=self.augment.max_translation_px,
                     zoom_range=tuple(self.augment.zoom_range),
                     crop_size=(side, side),
+                    centre=centre,
                 )
                 # test the (cheap) rectangle before warping the image: a redraw costs no warp
                 rect = positives[[k]].transformed(A)
@@ -201,7 +221,7 @@ class GraspTrainingSet(Dataset):
                     return warp_image(rgb, A, self.geometry.out_size), rect
         # no augmentation, or a grasp near the crop's edge that every jitter pushed out:
         # the plain centre crop, keeping the target even if its centre lies outside
-        A = self.geometry.affine((width, height))
+        A = self.geometry.affine((width, height), centre)
         return apply_affine(rgb, positives if all_positives else positives[[k]], A,
                             self.geometry.out_size, keep="all")
 
@@ -236,6 +256,11 @@ class GraspEvaluationSet(Dataset):
 
     Item: dict with ``image`` (3, S, S) float tensor, ``index`` (position in this set),
     ``A`` (3, 3) scene -> input map, ``positives`` (N, 5) array in scene pixels.
+
+    A grasp-centred geometry (a zoom model, validated without its first stage) crops about
+    the scene's first positive moved by a fixed offset per scene, uniform in
+    ``±centre_offset_px`` on each axis: a stand-in for a first stage's error that is the
+    same every epoch (model selection compares like with like).
     """
 
     def __init__(
@@ -244,9 +269,19 @@ class GraspEvaluationSet(Dataset):
         indices: np.ndarray,
         geometry: InputGeometry,
         cache_images: bool = False,
+        centre_offset_px: float = 0.0,
     ) -> None:
         self.scenes = _SceneCache(dataset, indices, cache_images)
         self.geometry = geometry
+        self.centre_offset_px = float(centre_offset_px)
+
+    def _centre(self, i: int, positives: GraspRects) -> tuple[float, float] | None:
+        centre = self.geometry.centre_of(positives, 0)
+        if centre is None:
+            return None
+        offset = np.random.default_rng([7, int(self.scenes.indices[i])]).uniform(
+            -self.centre_offset_px, self.centre_offset_px, size=2)
+        return centre[0] + float(offset[0]), centre[1] + float(offset[1])
 
     def __len__(self) -> int:
         return len(self.scenes.indices)
@@ -258,7 +293,7 @@ class GraspEvaluationSet(Dataset):
         scene = self.scenes.scene(int(i))
         rgb = self.scenes.rgb(int(i))
         height, width = rgb.shape[:2]
-        A = self.geometry.affine((width, height))
+        A = self.geometry.affine((width, height), self._centre(int(i), scene.positives))
         image, _ = apply_affine(rgb, GraspRects.empty(), A, self.geometry.out_size)
         return {
             "image": images_to_tensor(image)[0],

@@ -60,8 +60,14 @@ def init_output_bias(model, dataset, indices, geometry, head_type: str) -> None:
     for i in indices:
         scene = dataset[int(i)]
         width, height = _image_size(scene.rgb_path)
-        rects = scene.positives.transformed(geometry.affine((width, height)))
-        targets.append(encode_targets(rects, head_type, geometry.out_size))
+        if geometry.crop_centre == "grasp":  # a zoom input: each positive about its own centre
+            for k in range(len(scene.positives)):
+                A = geometry.affine((width, height), geometry.centre_of(scene.positives, k))
+                targets.append(encode_targets(scene.positives[[k]].transformed(A), head_type,
+                                              geometry.out_size))
+        else:
+            rects = scene.positives.transformed(geometry.affine((width, height)))
+            targets.append(encode_targets(rects, head_type, geometry.out_size))
     if not targets:
         return
     mean = torch.as_tensor(np.concatenate(targets).mean(axis=0), dtype=torch.float32)
@@ -192,7 +198,7 @@ def check_checkpoint_fits(module, path: Path) -> None:
 
 # settings a resumed run must share with the run it continues (they decide its data and model)
 RESUME_FIXED = ("dataset", "split", "fold", "folds", "split_seed", "val_fraction", "object_ids",
-                "skip_ungraspable", "model", "head", "img_size", "crop_size", "positive")
+                "skip_ungraspable", "model", "head", "img_size", "crop_size", "crop_centre", "positive")
 
 
 def check_resume_settings(out_dir: Path, config: TrainConfig) -> None:
@@ -281,7 +287,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     fit_idx, val_idx = validation_split(
         cornell, train_idx, config.split, config.val_fraction, config.split_seed
     )
-    geometry = InputGeometry(config.img_size, config.crop_size)
+    geometry = InputGeometry(config.img_size, config.crop_size, config.crop_centre)
     train_set = GraspTrainingSet(
         cornell, fit_idx, geometry, config.head, config.augment, config.positive, cache_images
     )
@@ -289,7 +295,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
                                num_workers=config.num_workers, seed=config.seed)
     val_loader = None
     if len(val_idx):
-        val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images)
+        val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images,
+                                     centre_offset_px=config.augment.max_translation_px)
         val_loader = make_loader(val_set, config.batch_size, train=False,
                                  num_workers=config.num_workers, seed=config.seed)
 
@@ -316,6 +323,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         "head_type": config.head,
         "img_size": config.img_size,
         "crop_size": config.crop_size,
+        "crop_centre": config.crop_centre,
         "split": {
             "mode": config.split,
             "fold": config.fold,
