@@ -268,6 +268,12 @@ def test_refiner_checkpoints_load_by_path_and_auto_means_none_for_own_checkpoint
     assert det.refiner is not None and det.refiner.is_zoom and det.refiner.crop_size == 96
     rgb = np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8)
     coarse = GraspDetector.from_checkpoint(first).predict(rgb)
-    assert det.predict(rgb).allclose(det.refiner.predict_about([rgb], [tuple(coarse.centers[0])])[0])
-    with pytest.raises(ValueError, match="not a zoom checkpoint"):
+    centre = np.clip(coarse.centers[0], 0, (159, 119))  # a centre off the image crops at its edge
+    assert det.predict(rgb).allclose(det.refiner.predict_about([rgb], [tuple(centre)])[0])
+    assert GraspDetector.from_checkpoint(first, refiner="none").refiner is None
+    with pytest.raises(ValueError, match="refiner .*first.safetensors: not a zoom checkpoint"):
         GraspDetector.from_checkpoint(first, refiner=first)
+    with pytest.raises(FileNotFoundError, match="refiner .*nothing.safetensors"):
+        GraspDetector.from_checkpoint(first, refiner=tmp_path / "nothing.safetensors")
+    with pytest.raises(FileNotFoundError, match="checkpoint .*gone.safetensors does not exist"):
+        GraspDetector.from_checkpoint(tmp_path / "gone.safetensors", refiner=zoom)

@@ -2,7 +2,8 @@
 
 The detector applies exactly the evaluation-time input map of training
 (:func:`fvitgrasp.models.encoding.input_affine`: a square centre crop of the checkpoint's
-``crop_size``, clipped to the image's short side, resized to the model's ``img_size``),
+``crop_size``, clipped to the image's short side, resized to the model's ``img_size``; for a
+zoom model the same crop about a given point),
 runs the network, decodes the head's output (:func:`~fvitgrasp.models.encoding.decode_outputs`)
 and carries the rectangle back through the inverse of that map. So a prediction can be drawn
 on, or compared with labels of, the image that was passed in.
@@ -187,12 +188,11 @@ class GraspDetector:
                         compile: bool = False, dtype: str = "fp32",
                         refiner: str | Path | None = "auto") -> "GraspDetector":
         """A checkpoint shipped in the package, by name (``"drake-bin"``; see
-        :mod:`fvitgrasp.pretrained`), with its shipped zoom refiner unless ``refiner=None``.
-        An unknown name lists the known ones."""
+        :mod:`fvitgrasp.pretrained`), with its shipped zoom refiner (``refiner="auto"``) or
+        another one, or none (``None`` / ``"none"``). An unknown name lists the known ones."""
         from fvitgrasp.pretrained import pretrained_path
 
-        pretrained_path(name)  # an unknown name is refused here, listing the known ones
-        return cls.from_checkpoint(name, device, fast, compile, dtype, refiner)
+        return cls.from_checkpoint(pretrained_path(name), device, fast, compile, dtype, refiner)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
@@ -202,19 +202,27 @@ class GraspDetector:
         :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
 
         ``refiner``: a zoom checkpoint (path or shipped name) to refine this one's
-        predictions, ``None`` for none, or ``"auto"``: the shipped refiner of a shipped
-        checkpoint (:data:`fvitgrasp.pretrained.REFINERS`), none for any other.
+        predictions, ``None`` or ``"none"`` for none, or ``"auto"``: the shipped refiner of
+        a shipped checkpoint (:data:`fvitgrasp.pretrained.REFINERS`), none for any other
+        (:func:`fvitgrasp.pretrained.resolve_refiner`).
         A checkpoint without a recorded ``crop_size`` is fed the largest centred square.
         """
-        from fvitgrasp.pretrained import default_refiner, resolve_checkpoint
+        from fvitgrasp.pretrained import resolve_checkpoint, resolve_refiner
 
-        if refiner == "auto":
-            refiner = default_refiner(path)
-        zoom = None if refiner is None else cls.from_checkpoint(refiner, device, fast, compile, dtype, None)
-        if zoom is not None and not zoom.is_zoom:
-            raise ValueError(f"refiner {refiner}: not a zoom checkpoint (trained with crop_centre "
-                             f"{zoom.crop_centre!r}; a refiner is trained with --crop-centre grasp)")
-        return cls._load(resolve_checkpoint(path), device, fast, compile, dtype, zoom)
+        first_path = resolve_checkpoint(path)
+        refiner = resolve_refiner(path, refiner)
+        if not first_path.exists():  # before a refiner loads (and perhaps compiles) for nothing
+            raise FileNotFoundError(f"checkpoint {first_path} does not exist")
+        zoom = None
+        if refiner is not None:
+            try:
+                zoom = cls._load(resolve_checkpoint(refiner), device, fast, compile, dtype, None)
+            except (ValueError, FileNotFoundError) as exc:
+                raise type(exc)(f"refiner {refiner}: {exc}") from None
+            if not zoom.is_zoom:
+                raise ValueError(f"refiner {refiner}: not a zoom checkpoint (trained with crop_centre "
+                                 f"{zoom.crop_centre!r}; a refiner is trained with --crop-centre grasp)")
+        return cls._load(first_path, device, fast, compile, dtype, zoom)
 
     @classmethod
     def _load(cls, path: Path, device, fast: bool, compile: bool, dtype: str,
@@ -241,6 +249,8 @@ class GraspDetector:
         detector's crop about ``centre``, image pixels)."""
         if self.is_zoom and centre is None:
             raise ValueError("a zoom detector crops about a centre: give centre=(x, y)")
+        if not self.is_zoom and centre is not None:
+            raise ValueError("this detector sees the image's centre crop; only a zoom detector takes a centre")
         crop = self.crop_size if self.crop_size is not None else min(image_size)
         return input_affine(image_size, self.img_size, crop, centre if self.is_zoom else None)
 
@@ -282,13 +292,17 @@ class GraspDetector:
         """
         if self.is_zoom:
             raise ValueError("this is a zoom detector (trained with --crop-centre grasp): it refines "
-                             "another detector's prediction (GraspDetector.from_checkpoint(first, "
-                             "refiner=this)) or predicts about given centres (predict_about)")
+                             "another detector's prediction (`fvitgrasp evaluate FIRST --refiner ZOOM`; "
+                             "in Python GraspDetector.from_checkpoint(FIRST, refiner=ZOOM)) or predicts "
+                             "about given centres (predict_about)")
         checked = self._checked(images, batch_size)
         coarse = self._run(checked, None, batch_size)
         if self.refiner is None:
             return coarse
-        return self.refiner.predict_about(checked, [tuple(r.centers[0]) for r in coarse], batch_size)
+        # a centre regressed off the image would crop black, which no zoom model trained on
+        centres = [tuple(np.clip(r.centers[0], 0, (img.shape[1] - 1, img.shape[0] - 1)))
+                   for r, img in zip(coarse, checked)]
+        return self.refiner.predict_about(checked, centres, batch_size)
 
     def predict_about(self, images: Sequence[np.ndarray], centres: Sequence[tuple[float, float]],
                       batch_size: int = 16) -> list[GraspRects]:

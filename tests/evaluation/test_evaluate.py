@@ -171,3 +171,33 @@ def test_bf16_evaluation_scores_the_oracle_alike_and_says_its_dtype(sample, corn
     assert [r["success"] for r in bf16["images"]] == [r["success"] for r in fp32["images"]]
     # the bias is the whole answer; bf16 rounds it (8 significant bits), within a few pixels
     np.testing.assert_allclose(bf16["images"][0]["predicted"], target.array[0], atol=3.0, rtol=0.02)
+
+
+def test_a_refiner_scores_its_own_rectangle_and_a_refiner_trained_here_is_flagged(sample, cornell_sample_dir,
+                                                                                  tmp_path):
+    # the first stage answers a rectangle far from every label; the zoom model moves it back
+    # onto scene 0's first positive (it answers "the crop's centre + offset", and the offset
+    # is that from the first stage's centre to the label)
+    label = sample[0].positives[[0]]
+    cx, cy, theta, w, h = label.array[0]
+    first = oracle_checkpoint(tmp_path / "first.safetensors", GraspRects([cx + 40, cy - 30, theta, w, h]))
+    zoom_crop = 128
+    A = input_affine((640, 480), IMG, zoom_crop, centre=(cx + 40, cy - 30))
+    target = encode_targets(label.transformed(A), "rect_cossin", (IMG, IMG))[0]
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=IMG)
+    with torch.no_grad():
+        model.head.mlp[-1].weight.zero_()
+        model.head.mlp[-1].bias.copy_(torch.as_tensor(target))
+    meta = {"head_type": "rect_cossin", "img_size": IMG, "crop_size": zoom_crop, "crop_centre": "grasp"}
+    zoom = save_checkpoint(tmp_path / "zoom.safetensors", model, meta)
+    alone = evaluate(first, cornell_sample_dir, split="all", progress=False)
+    refined = evaluate(first, cornell_sample_dir, split="all", refiner=zoom, progress=False)
+    by_id = {r["scene_id"]: r for r in refined["images"]}
+    assert not {r["scene_id"]: r for r in alone["images"]}[sample[0].scene_id]["success"]
+    assert by_id[sample[0].scene_id]["success"] and by_id[sample[0].scene_id]["best_iou"] > 0.99
+    assert alone["refiner"] is None and refined["refiner"] == str(zoom)
+    assert not refined["warnings"]
+    trained_here = save_checkpoint(tmp_path / "zoom_here.safetensors", model, {
+        **meta, "train_config": {"dataset": str(cornell_sample_dir)}, "split": {"test_scene_ids": []}})
+    flagged = evaluate(first, cornell_sample_dir, split="all", refiner=trained_here, progress=False)
+    assert any("was trained on" in w for w in flagged["warnings"])

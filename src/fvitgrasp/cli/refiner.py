@@ -16,5 +16,6 @@ def add_refiner_argument(p: argparse.ArgumentParser, flag: str = "--refiner", pr
 
 
 def refiner_value(text: str) -> str | None:
-    """The ``refiner`` argument of :meth:`fvitgrasp.inference.GraspDetector.from_checkpoint`."""
+    """The ``refiner`` argument of :meth:`fvitgrasp.inference.GraspDetector.from_checkpoint`
+    (``"auto"`` stays ``"auto"``, see :func:`fvitgrasp.pretrained.resolve_refiner`)."""
     return None if text.lower() == "none" else text

@@ -295,12 +295,11 @@ def run_settings(args, method: str) -> dict:
         import torch
 
         from fvitgrasp.inference import resolve_dtype
-        from fvitgrasp.pretrained import default_refiner, resolve_checkpoint
+        from fvitgrasp.pretrained import resolve_checkpoint, resolve_refiner
 
         name = args.detector or DEFAULT_DETECTOR
         detector = resolve_checkpoint(name)
-        refiner = refiner_value(args.detector_refiner)
-        refiner = default_refiner(name) if refiner == "auto" else refiner
+        refiner = resolve_refiner(name, refiner_value(args.detector_refiner))
         settings.update(detector=hashlib.sha256(Path(detector).read_bytes()).hexdigest(),
                         detector_refiner=None if refiner is None else
                         hashlib.sha256(resolve_checkpoint(refiner).read_bytes()).hexdigest(),
@@ -374,7 +373,8 @@ def _proposer(args, method: str | None = None):
     from fvitgrasp.sim.proposers import GeometricProposer, HybridProposer
 
     method = method or args.method
-    hybrid_only = {"--detector": args.detector is not None, "--region-seeds": args.region_seeds is not None}
+    hybrid_only = {"--detector": args.detector is not None, "--region-seeds": args.region_seeds is not None,
+                   "--detector-refiner": args.detector_refiner != "auto"}
     if method != "hybrid":
         given = [k for k, v in hybrid_only.items() if v]
         if given:
@@ -405,8 +405,9 @@ def _proposer(args, method: str | None = None):
                                              refiner=refiner_value(args.detector_refiner))
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     if compile_:
-        print(f"detector: {detector.backend} {detector.dtype} ({detector.setup_s:.1f} s to compile)", file=sys.stderr,
-              flush=True)
+        refined = "" if detector.refiner is None else f", refiner {detector.refiner.backend}"
+        print(f"detector: {detector.backend} {detector.dtype}{refined} ({detector.setup_s:.1f} s to compile)",
+              file=sys.stderr, flush=True)
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
     return HybridProposer(detector, settings, search=search)

@@ -66,7 +66,8 @@ def register(subparsers) -> None:
     g.add_argument("--img-size", type=int, default=defaults.img_size,
                    help=f"square model input side in pixels, a multiple of 32 (default: {defaults.img_size})")
     g.add_argument("--crop-size", type=int, default=defaults.crop_size,
-                   help="side of the square centre crop of the scene that is resized to the input, "
+                   help="side of the square crop of the scene that is resized to the input (centred as "
+                   "--crop-centre says), "
                    f"in scene pixels (default: {defaults.crop_size})")
     g.add_argument("--crop-centre", choices=CROP_CENTRES, default=defaults.crop_centre,
                    help="where that crop is centred: image (a detector on its own) or grasp (a zoom "
@@ -114,9 +115,9 @@ def register(subparsers) -> None:
                    help="random shift of the crop window, uniform in +-PX scene pixels on each axis "
                    f"(default: {aug.max_translation_px:g})")
     g.add_argument("--no-augment", action="store_true",
-                   help="train on the deterministic centre crop (default: random rotation, "
+                   help="train on the deterministic crop (default: random rotation, "
                    f"translation, zoom: +-{aug.max_rotation_deg:g} deg, "
-                   f"+-{aug.max_translation_px:g} px, {aug.zoom_range})")
+                   f"+-(--max-translation) px, {aug.zoom_range})")
     g = p.add_argument_group("optimisation")
     g.add_argument("--epochs", type=int, default=None,
                    help=f"epochs (default: {defaults.epochs}, or unlimited when --max-steps is given)")

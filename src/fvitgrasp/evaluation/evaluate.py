@@ -183,6 +183,28 @@ def _figures(detector, dataset, results, figures_dir: Path, n_figures: int, pref
     return written
 
 
+def _refiner_overlap(refiner, dataset_root: Path, dataset) -> list[str]:
+    """A warning when the refiner was trained on this very folder: then the scenes it did not
+    hold out (its recorded test fold) were seen in its training."""
+    from fvitgrasp.models.checkpoint_io import read_sidecar
+    from fvitgrasp.pretrained import resolve_checkpoint
+
+    try:
+        meta = read_sidecar(resolve_checkpoint(refiner))[1]
+    except (FileNotFoundError, ValueError):
+        return []  # the detector's loading reports a broken refiner properly
+    trained_on = (meta.get("train_config") or {}).get("dataset")
+    if not trained_on or Path(trained_on).resolve() != dataset_root.resolve():
+        return []
+    held_out = set((meta.get("split") or {}).get("test_scene_ids") or ())
+    seen = [s for s in dataset.scene_ids if s not in held_out]
+    if not seen:
+        return []
+    return [f"refiner {refiner} was trained on {dataset_root}: {len(seen)} of its {len(dataset)} scenes were "
+            "not in its held-out fold, so scores on them are optimistic (train the refiner on the same "
+            "folds, or on another folder)"]
+
+
 def evaluate(
     checkpoint: str | Path | Sequence[str | Path],
     dataset_root: str | Path,
@@ -223,7 +245,7 @@ def evaluate(
     """
     from fvitgrasp.data.cornell import CornellDataset
     from fvitgrasp.inference import GraspDetector
-    from fvitgrasp.pretrained import default_refiner
+    from fvitgrasp.pretrained import resolve_refiner
     from fvitgrasp.training.data import split_indices
 
     if split is not None and split not in SPLITS:
@@ -233,9 +255,8 @@ def evaluate(
     if isinstance(n_figures, bool) or not isinstance(n_figures, (int, np.integer)) or n_figures < 1:
         raise ValueError(f"n_figures must be an integer >= 1, found {n_figures!r}")
     paths = _fold_checkpoints(checkpoint)
-    refiner_used = refiner
-    if refiner == "auto":  # a shipped detector's shipped refiner, asked for by name or by file
-        refiner_used = default_refiner(checkpoint) if isinstance(checkpoint, (str, Path)) else None
+    # a shipped detector's shipped refiner ("auto"), asked for by name or by file
+    refiner_used = resolve_refiner(checkpoint if isinstance(checkpoint, (str, Path)) else paths[0], refiner)
     if split != "kfold" and len(paths) != 1:
         what = "the folder holds" if isinstance(checkpoint, (str, Path)) else "found"
         raise ValueError(
@@ -270,6 +291,8 @@ def evaluate(
             f"the object-id table recorded at training, {missing_table}, is not there: object-wise "
             "folds fall back to contiguous blocks and may differ from training's (pass --object-ids)"
         )
+    if refiner_used is not None:
+        report_warnings += _refiner_overlap(refiner_used, Path(dataset_root), dataset)
     fold_reports: list[dict[str, Any]] = []
     all_images: list[dict[str, Any]] = []
     figures: list[str] = []

@@ -26,7 +26,9 @@ Target encodings (``W, H`` = model input width and height in pixels, ``S = (W + 
 
 Input geometry: a scene image of any size becomes a model input by a square centre crop of
 ``crop_size`` pixels (clipped to the image's short side) resized to ``img_size`` — the same
-map in evaluation and inference, never centred on a label (:func:`input_affine`).
+map in evaluation and inference, never centred on a label (:func:`input_affine`). A zoom
+model (a second stage, see :mod:`fvitgrasp.inference`) takes the same crop about a given
+point: in training a positive's centre (shifted), at inference the first stage's prediction.
 
 Images: ``uint8`` RGB ``(B, H, W, 3)`` -> float32 ``(B, 3, H, W)`` scaled to ``[0, 1]`` and
 normalised with the ImageNet mean / std (the statistics official LITv2 weights expect).

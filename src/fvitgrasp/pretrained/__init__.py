@@ -18,7 +18,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["PRETRAINED", "REFINERS", "default_refiner", "pretrained_path", "resolve_checkpoint"]
+__all__ = ["PRETRAINED", "REFINERS", "default_refiner", "pretrained_path", "resolve_checkpoint", "resolve_refiner"]
 
 PRETRAINED: dict[str, str] = {
     "drake-bin": "drake-bin.safetensors",
@@ -54,6 +54,17 @@ def default_refiner(name_or_path: str | Path) -> str | None:
         except (FileNotFoundError, OSError):
             continue
     return None
+
+
+def resolve_refiner(detector: str | Path, refiner: str | Path | None) -> str | Path | None:
+    """The refiner a detector runs with: ``refiner`` itself (a zoom checkpoint's path or
+    shipped name), ``None`` for ``None`` / ``"none"``, and for ``"auto"`` the shipped refiner
+    of a shipped ``detector`` (:func:`default_refiner`)."""
+    if refiner is None or str(refiner).lower() == "none":
+        return None
+    if str(refiner) == "auto":
+        return default_refiner(detector)
+    return refiner
 
 
 def resolve_checkpoint(name_or_path: str | Path) -> Path:

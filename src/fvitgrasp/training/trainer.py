@@ -296,7 +296,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     val_loader = None
     if len(val_idx):
         val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images,
-                                     centre_offset_px=config.augment.max_translation_px)
+                                     centre_offset_px=config.augment.max_translation_px
+                                     if config.augment.enabled else 0.0)
         val_loader = make_loader(val_set, config.batch_size, train=False,
                                  num_workers=config.num_workers, seed=config.seed)
 
