@@ -22,10 +22,13 @@ __all__ = ["PRETRAINED", "REFINERS", "default_refiner", "pretrained_path", "reso
 
 PRETRAINED: dict[str, str] = {
     "drake-bin": "drake-bin.safetensors",
+    "drake-bin-zoom": "drake-bin-zoom.safetensors",
 }
 """Shipped checkpoints: name -> file in this package folder."""
 
-REFINERS: dict[str, str] = {}
+REFINERS: dict[str, str] = {
+    "drake-bin": "drake-bin-zoom",
+}
 """Shipped first-stage checkpoint -> the shipped zoom model that refines its predictions
 (:class:`fvitgrasp.inference.GraspDetector`'s ``refiner``)."""
 
