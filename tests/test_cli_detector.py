@@ -117,3 +117,31 @@ def test_train_all_folds_then_kfold_evaluate(cornell_sample_dir, tmp_path, capsy
     assert [f["fold"] for f in report["folds"]] == [0, 1]
     assert report["n_images"] == 10
     assert report["accuracy"] == pytest.approx(np.mean([f["accuracy"] for f in report["folds"]]))
+
+
+def test_a_zoom_run_refines_through_the_console_script(trained_run, cornell_sample_dir, tmp_path, capsys):
+    zoom = tmp_path / "zoom"
+    rc = main([
+        "train", "--dataset", str(cornell_sample_dir), "--model", "fvit_grasp_tiny",
+        "--head", "rect_cossin", "--img-size", "64", "--crop-size", "128", "--crop-centre", "grasp",
+        "--max-translation", "16", "--max-steps", "2", "--batch-size", "4", "--num-workers", "0",
+        "--out", str(zoom), "--seed", "1", "--no-progress",
+    ])
+    assert rc == 0
+    assert json.loads((zoom / "last.json").read_text())["metadata"]["crop_centre"] == "grasp"
+    first, image = str(trained_run / "last.safetensors"), str(cornell_sample_dir / "pcd0100r.png")
+    capsys.readouterr()
+    assert main(["predict", first, image, "--json", "--refiner", str(zoom / "last.safetensors")]) == 0
+    refined = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert main(["predict", first, image, "--json", "--refiner", "none"]) == 0
+    alone = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert refined != alone
+    report = tmp_path / "r.json"
+    assert main(["evaluate", first, "--dataset", str(cornell_sample_dir), "--split", "image",
+                 "--refiner", str(zoom / "last.safetensors"), "--out", str(report), "--no-progress"]) == 0
+    assert json.loads(report.read_text())["refiner"] == str(zoom / "last.safetensors")
+    # the zoom model alone, or a first stage as a refiner: one line saying what to do
+    assert main(["predict", str(zoom / "last.safetensors"), image]) == 1
+    assert "--refiner ZOOM" in capsys.readouterr().err
+    assert main(["predict", first, image, "--refiner", first]) == 1
+    assert "not a zoom checkpoint" in capsys.readouterr().err
