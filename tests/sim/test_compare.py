@@ -78,7 +78,8 @@ def test_compare_two_scenes_writes_both_tables_on_identical_seeds(drake_models, 
     assert all(r["t_first_render_s"] > 0 for r in episodes)
     table = (out / "compare.md").read_text()
     assert table.startswith("| per episode (mean) | geometric | hybrid |") and "start to plan" in table
-    assert "Detector drake-bin, run" in table
+    assert "Detector drake-bin refined by drake-bin-zoom, run" in table  # the shipped detector, both stages
+    assert report["detector"]["refiner"] == "drake-bin-zoom"
     assert (out / "compare.png").stat().st_size > 5000
     # a rerun resumes; one with other settings is refused
     again = subprocess.run([sys.executable, "-c", _SCRIPT, str(out)], capture_output=True, text=True, timeout=600)

@@ -212,7 +212,9 @@ def markdown_table(report: dict) -> str:
                  + f"). Stopping rule: {report['stopping_rule']}.")
     det = report.get("detector")
     if det:
-        lines.append(f"Detector {det['name']}, run {det['backend']}" + (f" in {det['dtype']}" if det.get("dtype") else "")
+        refined = f" refined by {det['refiner']}" if det.get("refiner") else ""
+        lines.append(f"Detector {det['name']}{refined}, run {det['backend']}"
+                     + (f" in {det['dtype']}" if det.get("dtype") else "")
                      + (f" (compiled once before the first episode, {det['compile_s']:.1f} s, not in any episode)."
                         if det["backend"] == "compile" else "."))
     return "\n".join(lines)
