@@ -9,7 +9,8 @@ from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
 DESCRIPTION = """\
 Score a checkpoint with the Cornell rectangle metric (a prediction is correct when some
 positive rectangle has an angle difference < 30 deg and an IoU > 0.25 with it), on the
-deterministic centre crop the model was trained with. Prints the accuracy; writes a JSON
+deterministic centre crop the model was trained with (and, with a --refiner, the zoom
+model's crop about that prediction's centre). Prints the accuracy; writes a JSON
 report (--out) with per-image results and, with --figures, example grids (ground truth
 green, prediction red) of successes and failures.
 
