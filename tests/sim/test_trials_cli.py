@@ -129,3 +129,23 @@ def test_other_settings_are_refused_before_the_detector_loads_and_a_refused_run_
     assert main(argv[:-1] + [str(fresh), "--region-seeds", "0"]) == 1
     assert "--region-seeds must be >= 1" in capsys.readouterr().err
     assert not (fresh / "settings_hybrid.json").exists()
+
+
+def test_the_hybrid_records_its_refiner_and_the_geometric_method_refuses_one(drake_models, tmp_path, capsys):
+    import argparse
+
+    from fvitgrasp.cli.main import main
+    from fvitgrasp.cli.simulate import run_settings
+
+    def args(refiner: str) -> argparse.Namespace:
+        return argparse.Namespace(drop=None, scenario=None, detector=None, detector_refiner=refiner,
+                                  detector_dtype="fp32", detector_device="cpu", margin_px=12.0,
+                                  min_region_points=15, region_seeds=None)
+
+    auto, none = run_settings(args("auto"), "hybrid"), run_settings(args("none"), "hybrid")
+    assert auto["detector"] == none["detector"]  # the same first stage
+    assert none["detector_refiner"] is None and len(auto["detector_refiner"]) == 64  # drake-bin-zoom's hash
+    assert run_settings(args("drake-bin-zoom"), "hybrid")["detector_refiner"] == auto["detector_refiner"]
+    argv = ["simulate", "--object", "004_sugar_box", "--out", str(tmp_path), "--detector-refiner", "none"]
+    assert main(argv) == 1
+    assert "--detector-refiner only apply to --method hybrid" in capsys.readouterr().err
