@@ -191,7 +191,9 @@ def test_a_refiner_scores_its_own_rectangle_and_a_refiner_trained_here_is_flagge
     meta = {"head_type": "rect_cossin", "img_size": IMG, "crop_size": zoom_crop, "crop_centre": "grasp"}
     zoom = save_checkpoint(tmp_path / "zoom.safetensors", model, meta)
     alone = evaluate(first, cornell_sample_dir, split="all", progress=False)
-    refined = evaluate(first, cornell_sample_dir, split="all", refiner=zoom, progress=False)
+    refined = evaluate(first, cornell_sample_dir, split="all", refiner=zoom, progress=False,
+                       figures_dir=tmp_path / "fig")
+    assert Image.open(refined["figures"][0]).size[0] >= 256  # the refiner's squares, drawn
     by_id = {r["scene_id"]: r for r in refined["images"]}
     assert not {r["scene_id"]: r for r in alone["images"]}[sample[0].scene_id]["success"]
     assert by_id[sample[0].scene_id]["success"] and by_id[sample[0].scene_id]["best_iou"] > 0.99

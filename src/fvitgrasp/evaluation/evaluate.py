@@ -176,9 +176,14 @@ def _figures(detector, dataset, results, figures_dir: Path, n_figures: int, pref
         for r in chosen:
             scene = dataset[dataset.index_of(r["scene_id"])]
             caption = f"{r['scene_id']} {'ok' if verdict else 'fail'} IoU {r['best_iou']:.2f}"
-            tiles.append(render_tile(scene.load_rgb(), scene.positives,
-                                     GraspRects(np.asarray(r["predicted"])),
-                                     detector.crop_size, caption))
+            predicted = GraspRects(np.asarray(r["predicted"]))
+            if detector.refiner is not None:  # the refiner's square about the answer: jaws visible
+                tiles.append(render_tile(scene.load_rgb(), scene.positives, predicted,
+                                         detector.refiner.crop_size, caption + " (zoom)",
+                                         centre=tuple(predicted.centers[0])))
+            else:
+                tiles.append(render_tile(scene.load_rgb(), scene.positives, predicted,
+                                         detector.crop_size, caption))
         written.append(str(save_grid(tiles, figures_dir / f"{prefix}{name}.png")))
     return written
 

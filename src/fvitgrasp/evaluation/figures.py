@@ -1,8 +1,9 @@
 """Example grids like the paper's figure: ground truth in green, the prediction in red.
 
-Each tile is a scene cropped to the square the model saw (its centre crop), with every
-positive rectangle drawn in green and the predicted rectangle in red, captioned with the
-scene id, the verdict and the best IoU. Pillow only (no display needed).
+Each tile is a scene cropped to the square the model saw (its centre crop; for a detector
+with a zoom refiner, the refiner's square about the prediction, where its few-pixel jaws are
+visible), with every positive rectangle drawn in green and the predicted rectangle in red,
+captioned with the scene id, the verdict and the best IoU. Pillow only (no display needed).
 """
 
 from __future__ import annotations
@@ -28,15 +29,18 @@ def render_tile(
     crop_size: int | None,
     caption: str,
     tile: int = 256,
+    centre: tuple[float, float] | None = None,
 ) -> Image.Image:
-    """One captioned tile: the scene's centre square of ``crop_size`` pixels with the drawings."""
+    """One captioned tile: the scene's centre square of ``crop_size`` pixels (or the square
+    about ``centre``, scene pixels, black beyond the image) with the drawings."""
+    from fvitgrasp.data.augment import center_crop_affine, warp_image
+
     drawn = draw_rects(rgb, positives, color=GREEN, thickness=2)
     drawn = draw_rects(drawn, predicted, color=RED, thickness=2)
     height, width = drawn.shape[:2]
     side = min(width, height) if crop_size is None else min(int(crop_size), width, height)
-    x0, y0 = (width - side) // 2, (height - side) // 2
-    crop = Image.fromarray(np.ascontiguousarray(drawn[y0:y0 + side, x0:x0 + side]))
-    crop = crop.resize((tile, tile), Image.BILINEAR)
+    A = center_crop_affine((width, height), (side, side), (tile, tile), centre)
+    crop = Image.fromarray(warp_image(np.ascontiguousarray(drawn), A, (tile, tile)))
     canvas = Image.new("RGB", (tile, tile + 18), (255, 255, 255))
     canvas.paste(crop, (0, 0))
     ImageDraw.Draw(canvas).text((4, tile + 3), caption, fill=(0, 0, 0))
