@@ -23,7 +23,6 @@ import argparse
 from pathlib import Path
 
 from fvitgrasp.cli.simulate import OBJECTS_HELP, add_detector_arguments
-from fvitgrasp.cli.refiner import refiner_value
 from fvitgrasp.pretrained import resolve_refiner
 
 METHODS = ("geometric", "hybrid")
@@ -123,7 +122,7 @@ def handle(args: argparse.Namespace) -> int:
     report["detector"] = {"name": args.detector, "backend": getattr(det, "backend", None),
                           "dtype": getattr(det, "dtype", None),
                           "refiner": None if getattr(det, "refiner", None) is None else
-                          str(resolve_refiner(args.detector, refiner_value(args.detector_refiner))),
+                          str(resolve_refiner(args.detector, args.detector_refiner)),
                           "refiner_backend": getattr(getattr(det, "refiner", None), "backend", None),
                           "compile_s": round(getattr(det, "setup_s", 0.0), 2)}
     write_json(out / "compare.json", report)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
+from fvitgrasp.cli.refiner import add_refiner_argument
 
 DESCRIPTION = """\
 Score a checkpoint with the Cornell rectangle metric (a prediction is correct when some
@@ -89,7 +89,7 @@ def handle(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         device=args.device,
         dtype=args.dtype,
-        refiner=refiner_value(args.refiner),
+        refiner=args.refiner,
         figures_dir=args.figures,
         n_figures=args.n_figures,
         progress=not args.no_progress,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
+from fvitgrasp.cli.refiner import add_refiner_argument
 
 
 def register(subparsers) -> None:
@@ -48,7 +48,7 @@ def handle(args: argparse.Namespace) -> int:
     check_device(args.device)
     rgb = read_rgb(args.image)
     detector = GraspDetector.from_checkpoint(args.checkpoint, device=args.device,
-                                             refiner=refiner_value(args.refiner))
+                                             refiner=args.refiner)
     rect = detector.predict(rgb)
     cx, cy, theta, w, h = (float(v) for v in rect.array[0])
     if args.json:

@@ -1,5 +1,7 @@
 """The ``--refiner`` option of the commands that run a detector (evaluate, predict, and the
-hybrid's ``--detector-refiner``): which zoom model refines the detector's rectangle."""
+hybrid's ``--detector-refiner``): which zoom model refines the detector's rectangle. The
+text goes as it is to :func:`fvitgrasp.pretrained.resolve_refiner` (through ``GraspDetector``
+and ``evaluate``), which reads ``auto`` and ``none``."""
 
 from __future__ import annotations
 
@@ -13,9 +15,3 @@ REFINER_HELP = ("a zoom checkpoint (trained with --crop-centre grasp) that refin
 
 def add_refiner_argument(p: argparse.ArgumentParser, flag: str = "--refiner", prefix: str = "") -> None:
     p.add_argument(flag, default="auto", metavar="CKPT", help=prefix + REFINER_HELP)
-
-
-def refiner_value(text: str) -> str | None:
-    """The ``refiner`` argument of :meth:`fvitgrasp.inference.GraspDetector.from_checkpoint`
-    (``"auto"`` stays ``"auto"``, see :func:`fvitgrasp.pretrained.resolve_refiner`)."""
-    return None if text.lower() == "none" else text

@@ -30,7 +30,7 @@ import json
 import sys
 from pathlib import Path
 
-from fvitgrasp.cli.refiner import add_refiner_argument, refiner_value
+from fvitgrasp.cli.refiner import add_refiner_argument
 
 OBJECTS_HELP = ("003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustard_bottle, "
                 "009_gelatin_box, 010_potted_meat_can")
@@ -299,7 +299,7 @@ def run_settings(args, method: str) -> dict:
 
         name = args.detector or DEFAULT_DETECTOR
         detector = resolve_checkpoint(name)
-        refiner = resolve_refiner(name, refiner_value(args.detector_refiner))
+        refiner = resolve_refiner(name, args.detector_refiner)
         settings.update(detector=hashlib.sha256(Path(detector).read_bytes()).hexdigest(),
                         detector_refiner=None if refiner is None else
                         hashlib.sha256(resolve_checkpoint(refiner).read_bytes()).hexdigest(),
@@ -402,7 +402,7 @@ def _proposer(args, method: str | None = None):
               "--no-detector-compile skips it) ...", file=sys.stderr, flush=True)
     detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_,
                                              dtype=args.detector_dtype,
-                                             refiner=refiner_value(args.detector_refiner))
+                                             refiner=args.detector_refiner)
     detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
     if compile_:
         refined = "" if detector.refiner is None else f", refiner {detector.refiner.backend}"

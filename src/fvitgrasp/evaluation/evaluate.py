@@ -177,13 +177,11 @@ def _figures(detector, dataset, results, figures_dir: Path, n_figures: int, pref
             scene = dataset[dataset.index_of(r["scene_id"])]
             caption = f"{r['scene_id']} {'ok' if verdict else 'fail'} IoU {r['best_iou']:.2f}"
             predicted = GraspRects(np.asarray(r["predicted"]))
-            if detector.refiner is not None:  # the refiner's square about the answer: jaws visible
-                tiles.append(render_tile(scene.load_rgb(), scene.positives, predicted,
-                                         detector.refiner.crop_size, caption + " (zoom)",
-                                         centre=tuple(predicted.centers[0])))
-            else:
-                tiles.append(render_tile(scene.load_rgb(), scene.positives, predicted,
-                                         detector.crop_size, caption))
+            zoom = detector.refiner  # with one, its square about the answer: the jaws are visible
+            tiles.append(render_tile(scene.load_rgb(), scene.positives, predicted,
+                                     detector.crop_size if zoom is None else zoom.crop_size,
+                                     caption if zoom is None else caption + " (zoom)",
+                                     centre=None if zoom is None else tuple(predicted.centers[0])))
         written.append(str(save_grid(tiles, figures_dir / f"{prefix}{name}.png")))
     return written
 
