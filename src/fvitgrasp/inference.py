@@ -31,7 +31,7 @@ import torch
 
 from fvitgrasp.data.augment import apply_affine
 from fvitgrasp.geometry.rects import GraspRects
-from fvitgrasp.models.encoding import decode_outputs, images_to_tensor, input_affine
+from fvitgrasp.models.encoding import decode_outputs, input_affine, warp_to_tensor
 
 
 MIN_IMAGE_SIDE = 16
@@ -175,8 +175,8 @@ class GraspDetector:
 
         # made as predict_batch makes its inputs (same strides), so the compiled graph's
         # guards hold and nothing compiles again on the first real image
-        blank = np.zeros((1, self.img_size, self.img_size, 3), dtype=np.uint8)
-        example = images_to_tensor(blank).to(self.device)
+        blank = np.zeros((self.img_size, self.img_size, 3), dtype=np.uint8)
+        example = warp_to_tensor([blank], [np.eye(3)], self.img_size).to(self.device)
         try:
             self._forward = compile_for_inference(self.model, example, self._torch_dtype)
             self.backend = "compile"
@@ -255,7 +255,9 @@ class GraspDetector:
         return input_affine(image_size, self.img_size, crop, centre if self.is_zoom else None)
 
     def preprocess(self, rgb: np.ndarray, centre: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The model-input image (uint8, ``img_size`` square) and the map that made it."""
+        """The model-input image (uint8, ``img_size`` square: what the model sees, to look at)
+        and the map that made it. Prediction resamples straight into the input tensor
+        (:func:`fvitgrasp.models.encoding.warp_to_tensor`, within one intensity level of this)."""
         height, width = rgb.shape[:2]
         A = self.input_map((width, height), centre)
         image, _ = apply_affine(rgb, GraspRects.empty(), A, (self.img_size, self.img_size))
@@ -267,12 +269,13 @@ class GraspDetector:
         results: list[GraspRects] = []
         size = (self.img_size, self.img_size)
         for start in range(0, len(images), batch_size):
-            chunk = [self.preprocess(img, None if centres is None else centres[start + j])
-                     for j, img in enumerate(images[start:start + batch_size])]
-            x = images_to_tensor(np.stack([inp for inp, _ in chunk])).to(self.device)
+            chunk = images[start:start + batch_size]
+            maps = [self.input_map((img.shape[1], img.shape[0]), None if centres is None else centres[start + j])
+                    for j, img in enumerate(chunk)]
+            x = warp_to_tensor(chunk, maps, self.img_size).to(self.device)
             out = self._forward(x).float().cpu().numpy()
             pred = decode_outputs(out, self.head_type, size)
-            for j, (_, A) in enumerate(chunk):
+            for j, A in enumerate(maps):
                 results.append(pred[[j]].transformed(np.linalg.inv(A)))
         return results
 

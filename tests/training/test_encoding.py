@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from fvitgrasp.data.augment import random_affine, warp_image
 from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.models.encoding import (
     HEAD_OUTPUT_DIMS,
@@ -16,6 +17,7 @@ from fvitgrasp.models.encoding import (
     images_to_tensor,
     input_affine,
     output_dim,
+    warp_to_tensor,
 )
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -109,3 +111,48 @@ def test_input_affine_is_centre_crop_and_clips_to_short_side():
     small = input_affine((300, 200), 224, 360)  # crop clipped to 200 px
     assert small[0, 0] == pytest.approx(224 / 200, rel=1e-12)
     np.testing.assert_allclose(small @ np.array([149.5, 99.5, 1.0]), [111.5, 111.5, 1.0], atol=1e-9)
+
+
+def _levels(x: torch.Tensor) -> np.ndarray:
+    """Normalised input tensor -> intensity levels (0..255), to compare two of them."""
+    std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+    return ((x * std + mean) * 255).numpy()
+
+
+@pytest.mark.parametrize("case", ["centre_crop", "zoom_inside", "zoom_past_corner", "rotated", "beside_image"])
+def test_warp_to_tensor_resamples_as_warp_image(case):
+    """The detector's one-step input equals Pillow's warp then normalisation to within one
+    intensity level (Pillow rounds to uint8 in between), black past the image included."""
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    img[:, :5] = 255  # a bright edge: sampling past it must go black as Pillow's does
+    maps = {
+        "centre_crop": input_affine((160, 120), 64, 120),
+        "zoom_inside": input_affine((160, 120), 48, 48, (80.3, 61.7)),
+        "zoom_past_corner": input_affine((160, 120), 48, 48, (3.4, 117.2)),
+        "rotated": random_affine(rng, (160, 120), (64, 64), 180.0, 10.0, (0.8, 1.2), (100, 100)),
+        "beside_image": input_affine((160, 120), 32, 32, (-300.0, 40.0)),
+    }
+    A = maps[case]
+    size = 48 if case.startswith("zoom") else 32 if case == "beside_image" else 64
+    ref = images_to_tensor(warp_image(img, A, (size, size)))
+    new = warp_to_tensor([img], [A], size)
+    assert new.shape == ref.shape == (1, 3, size, size)
+    assert np.abs(_levels(new) - _levels(ref)).max() <= 1.01
+    if case == "zoom_past_corner":
+        assert (_levels(new)[0, :, -4:, :] < 0.5).all()  # the rows below the image are black
+
+
+def test_warp_to_tensor_batches_images_of_any_size():
+    rng = np.random.default_rng(4)
+    a = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (90, 70, 3), dtype=np.uint8)
+    maps = [input_affine((160, 120), 32, 100), input_affine((70, 90), 32, 100)]
+    x = warp_to_tensor([a, b], maps, 32)
+    assert x.shape == (2, 3, 32, 32)
+    np.testing.assert_allclose(x[1:], warp_to_tensor([b], maps[1:], 32), atol=1e-6)
+    with pytest.raises(ValueError, match="uint8"):
+        warp_to_tensor([a.astype(np.float32)], maps[:1], 32)
+    with pytest.raises(ValueError, match="2 images but 1 maps"):
+        warp_to_tensor([a, b], maps[:1], 32)

@@ -37,6 +37,7 @@ normalised with the ImageNet mean / std (the statistics official LITv2 weights e
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -149,6 +150,61 @@ def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(1, 3, 1, 1)
     return (x - mean) / std
+
+
+def warp_to_tensor(images: Sequence[np.ndarray], maps: Sequence[np.ndarray], size: int) -> torch.Tensor:
+    """The model input of each uint8 RGB image through its map ``A`` (image -> input pixels,
+    (3, 3)): ImageNet-normalised float32 ``(B, 3, size, size)``, in one step.
+
+    The same resampling as :func:`fvitgrasp.data.augment.warp_image` followed by
+    :func:`images_to_tensor` (bilinear, edge pixels repeated up to half a pixel beyond the
+    image, black farther out), without its rounding to uint8 in between (the two differ by
+    at most one intensity level): torch's ``grid_sample`` reads only the window of the
+    image that the map looks at, which takes a third to a half of Pillow's time on a
+    detector's input here (1.3 vs 2.5 ms for a 480-px crop to 256, 0.6 vs 1.6 ms for a
+    192-px zoom crop).
+    """
+    if len(images) != len(maps):
+        raise ValueError(f"warp_to_tensor: {len(images)} images but {len(maps)} maps")
+    size = int(size)
+    last = size - 1.0
+    corners = np.array([[0.0, last, 0.0, last], [0.0, 0.0, last, last], [1.0, 1.0, 1.0, 1.0]])
+    # input-pixel -> grid_sample coordinates of the output (align_corners=False: -1 and 1 are
+    # the outer edges of the first and last pixel)
+    to_px = np.array([[size / 2, 0.0, (size - 1) / 2], [0.0, size / 2, (size - 1) / 2], [0.0, 0.0, 1.0]])
+    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(1, 3, 1, 1) * 255.0
+    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(1, 3, 1, 1) * 255.0
+    batch = []
+    for image, A in zip(images, maps):
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"images must be (H, W, 3) uint8 RGB, found {image.shape} {image.dtype}")
+        H, W = image.shape[:2]
+        A_inv = np.linalg.inv(np.asarray(A, dtype=np.float64))
+        reach = (A_inv @ corners)[:2]  # image coordinates of the output's corner pixels
+        # the window holding every bilinear neighbour of the sampled range
+        x0, y0 = (max(0, int(np.floor(reach[i].min()))) for i in (0, 1))
+        x1, y1 = (min(n, int(np.floor(reach[i].max())) + 2) for i, n in ((0, W), (1, H)))
+        if x1 <= x0 or y1 <= y0:  # the map looks beside the image: all black
+            batch.append(torch.zeros(1, 3, size, size))
+            continue
+        w, h = x1 - x0, y1 - y0
+        to_window = np.array([[2.0 / w, 0.0, (1.0 - 2.0 * x0) / w - 1.0],
+                              [0.0, 2.0 / h, (1.0 - 2.0 * y0) / h - 1.0], [0.0, 0.0, 1.0]])
+        theta = torch.from_numpy((to_window @ A_inv @ to_px)[:2].astype(np.float32))[None]
+        grid = torch.nn.functional.affine_grid(theta, [1, 3, size, size], align_corners=False)
+        window = torch.from_numpy(np.ascontiguousarray(image[y0:y1, x0:x1])).permute(2, 0, 1)[None].float()
+        warped = torch.nn.functional.grid_sample(window, grid, mode="bilinear", padding_mode="border",
+                                                 align_corners=False)
+        # black where the source lies over half a pixel beyond the image (Pillow's rule); an
+        # affine map whose corners stay inside keeps every pixel inside
+        if not ((reach[0] >= -0.5).all() and (reach[0] < W - 0.5).all()
+                and (reach[1] >= -0.5).all() and (reach[1] < H - 0.5).all()):
+            x = ((grid[..., 0] + 1) * w - 1) / 2 + x0
+            y = ((grid[..., 1] + 1) * h - 1) / 2 + y0
+            warped = warped * ((x >= -0.5) & (x < W - 0.5) & (y >= -0.5) & (y < H - 0.5))[:, None]
+        batch.append(warped)
+    return ((batch[0] if len(batch) == 1 else torch.cat(batch)) - mean) / std
 
 
 def crop_side(image_size: tuple[int, int], crop_size: int) -> int:
