@@ -138,6 +138,9 @@ def _onnxruntime(model: nn.Module, device: torch.device, example: torch.Tensor, 
             raise BackendUnavailable(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from exc
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # ONNX Runtime's idle threads spin by default: interleaved with the torch rows, they took
+    # the cores from torch's threads (compile bf16 27 instead of 9 ms per image on 2 cores)
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     if threads:
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
