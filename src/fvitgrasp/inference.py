@@ -29,7 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from fvitgrasp.data.augment import apply_affine
+from fvitgrasp.data.augment import CROP_CENTRES, apply_affine
 from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.models.encoding import decode_outputs, input_affine, warp_to_tensor
 
@@ -140,8 +140,8 @@ class GraspDetector:
         self.crop_size = None if crop_size is None else int(crop_size)
         self.metadata = dict(metadata or {})
         self.crop_centre = str(self.metadata.get("crop_centre", "image"))
-        if self.crop_centre not in ("image", "grasp"):
-            raise ValueError(f"crop_centre must be 'image' or 'grasp', found {self.crop_centre!r}")
+        if self.crop_centre not in CROP_CENTRES:
+            raise ValueError(f"crop_centre must be one of {CROP_CENTRES}, found {self.crop_centre!r}")
         if refiner is not None and (not isinstance(refiner, GraspDetector) or refiner.crop_centre != "grasp"):
             raise ValueError("refiner must be a zoom GraspDetector (a checkpoint trained with "
                              "--crop-centre grasp)")

@@ -85,6 +85,12 @@ def _crop_centre(image: tuple[float, float], centre) -> tuple[float, float]:
     return x, y
 
 
+# Where a model's input crop is centred: "image" (the scene's centre: a detector on its own)
+# or "grasp" (about a grasp: a zoom model that refines a first stage's prediction, trained
+# on crops about a random positive shifted by the augmentation's translation).
+CROP_CENTRES = ("image", "grasp")
+
+
 def center_crop_affine(
     image_size: tuple[int, int], crop_size: tuple[int, int], out_size: tuple[int, int],
     centre: tuple[float, float] | None = None,

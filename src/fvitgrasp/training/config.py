@@ -11,14 +11,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fvitgrasp.data.augment import CROP_CENTRES
+
 SPLIT_MODES = ("image", "object", "all")  # "all": no test fold (the test set is another folder)
 HEAD_TYPES = ("rect", "rect_cossin", "polygon")
 LOSSES = ("smooth_l1", "mse")
 POSITIVE_MODES = ("random", "nearest", "first")
-# where the input crop is centred: "image" (the scene's centre: a detector on its own) or
-# "grasp" (about a grasp: a zoom model that refines a first stage's prediction, trained on
-# crops about a random positive shifted by the augmentation's translation)
-CROP_CENTRES = ("image", "grasp")
 
 
 @dataclass
