@@ -55,3 +55,18 @@ def test_bad_spec_is_refused():
     with pytest.raises(ValueError, match="unknown model 'vgg'"):
         run_benchmark(BenchmarkSpec(models=["vgg"], backends=["eager"], img_size=(64, 64)), show_progress=False)
     assert main(["benchmark", "--quick", "--backends", "warp", "--no-progress"]) == 1
+
+
+def test_onnxruntime_threads_do_not_spin_between_runs():
+    """Spinning ONNX Runtime threads took the cores from the torch rows interleaved with
+    them (compile bf16 27 instead of 9 ms per image on 2 cores): the session turns it off."""
+    pytest.importorskip("onnxruntime")
+    import torch
+
+    from fvitgrasp.benchmark.backends import prepare_backend
+    from fvitgrasp.models.registry import create_model
+
+    model = create_model("fvit_grasp_tiny", img_size=(64, 64)).eval()
+    prepared = prepare_backend(model, "onnxruntime", "fp32", torch.device("cpu"), torch.zeros(1, 3, 64, 64))
+    options = prepared.fn.session.get_session_options()
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"

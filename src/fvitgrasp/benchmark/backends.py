@@ -150,4 +150,5 @@ def _onnxruntime(model: nn.Module, device: torch.device, example: torch.Tensor, 
         y = _s.run(None, {"image": x.detach().to("cpu", torch.float32).numpy()})[0]
         return torch.from_numpy(y).to(_dev)
 
+    fn.session = session  # its options are what the benchmark ran with
     return fn, f"onnx {len(buf.getvalue()) / 1e6:.0f} MB, {providers[0]}"
