@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fvitgrasp.geometry.gripper import WSG_50
-from fvitgrasp.sim.grasping import GraspSearchSettings, bin_obstacle_boxes, closing_extent, lever_arm
+from fvitgrasp.sim.grasping import GraspSearchSettings, bin_obstacle_boxes, closing_extent, lever_arm, points_in_G
 from fvitgrasp.sim.scenario import Scenario
 
 pytestmark = pytest.mark.sim
@@ -263,3 +263,18 @@ def test_a_finger_landing_on_the_object_beyond_a_cropped_cloud_is_dropped(drake_
         kept[name] = {round(float(a), 3) for a in found.X_WG[:, 1, 0]}  # x_G's y component
     assert kept["region only"] == {0.0, 1.0}
     assert kept["with the look's points"] == {0.0}
+
+
+def test_points_in_G_is_the_inverse_pose_applied_to_each_point():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    X_WG = np.tile(np.eye(4), (7, 1, 1))
+    X_WG[:, :3, :3] = Rotation.random(7, random_state=5).as_matrix()
+    X_WG[:, :3, 3] = rng.normal(size=(7, 3))
+    p_W = rng.normal(size=(11, 3))
+    P = points_in_G(X_WG, p_W)
+    assert P.shape == (7, 11, 3)
+    for k in range(7):
+        expected = (np.linalg.inv(X_WG[k]) @ np.column_stack([p_W, np.ones(11)]).T).T[:, :3]
+        np.testing.assert_allclose(P[k], expected, atol=1e-12)
