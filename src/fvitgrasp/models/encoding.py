@@ -160,17 +160,17 @@ def warp_to_tensor(images: Sequence[np.ndarray], maps: Sequence[np.ndarray], siz
     :func:`images_to_tensor` (bilinear, edge pixels repeated up to half a pixel beyond the
     image, black farther out), without its rounding to uint8 in between (the two differ by
     at most one intensity level): torch's ``grid_sample`` reads only the window of the
-    image that the map looks at, which takes a third to a half of Pillow's time on a
-    detector's input here (1.3 vs 2.5 ms for a 480-px crop to 256, 0.6 vs 1.6 ms for a
-    192-px zoom crop).
+    image that the map looks at, in half to two thirds of Pillow's time on a detector's input
+    here (1.0-1.6 vs 2.2-2.5 ms for a 480-px crop to 256, 0.6-0.7 vs 1.6-1.8 ms for a 192-px
+    zoom crop, normalisation included).
     """
     if len(images) != len(maps):
         raise ValueError(f"warp_to_tensor: {len(images)} images but {len(maps)} maps")
     size = int(size)
     last = size - 1.0
     corners = np.array([[0.0, last, 0.0, last], [0.0, 0.0, last, last], [1.0, 1.0, 1.0, 1.0]])
-    # input-pixel -> grid_sample coordinates of the output (align_corners=False: -1 and 1 are
-    # the outer edges of the first and last pixel)
+    # the output's grid_sample coordinates -> its pixel coordinates (align_corners=False: -1
+    # and 1 are the outer edges of the first and last pixel)
     to_px = np.array([[size / 2, 0.0, (size - 1) / 2], [0.0, size / 2, (size - 1) / 2], [0.0, 0.0, 1.0]])
     mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(1, 3, 1, 1) * 255.0
     std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(1, 3, 1, 1) * 255.0
