@@ -29,7 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from fvitgrasp.data.augment import CROP_CENTRES, apply_affine
+from fvitgrasp.data.augment import CROP_CENTRES
 from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.models.encoding import decode_outputs, input_affine, warp_to_tensor
 
@@ -253,15 +253,6 @@ class GraspDetector:
             raise ValueError("this detector sees the image's centre crop; only a zoom detector takes a centre")
         crop = self.crop_size if self.crop_size is not None else min(image_size)
         return input_affine(image_size, self.img_size, crop, centre if self.is_zoom else None)
-
-    def preprocess(self, rgb: np.ndarray, centre: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The model-input image (uint8, ``img_size`` square: what the model sees, to look at)
-        and the map that made it. Prediction resamples straight into the input tensor
-        (:func:`fvitgrasp.models.encoding.warp_to_tensor`, within one intensity level of this)."""
-        height, width = rgb.shape[:2]
-        A = self.input_map((width, height), centre)
-        image, _ = apply_affine(rgb, GraspRects.empty(), A, (self.img_size, self.img_size))
-        return image, A
 
     @torch.no_grad()  # not inference_mode: the compiled graph was made under no_grad, and
     # inference_mode fails its guards (a slower second compile, 17 instead of 12 ms per image)
