@@ -242,6 +242,28 @@ def test_a_refiner_predicts_on_a_crop_about_the_first_stages_centre():
     assert about[1].allclose(GraspRects([116.0, 50.0, 0.4, 40.0, 10.0]), atol=1e-3)
 
 
+def test_a_given_centre_skips_the_first_stage_and_crops_there():
+    first = _constant_detector(GraspRects([10.0, 50.0, -1.2, 12.0, 6.0]), "rect_cossin")
+    zoom = _zoom_detector(GraspRects([31.5 + 8, 31.5, 0.4, 20.0, 5.0]))
+    det = GraspDetector(first.model, "rect_cossin", 64, 240, refiner=zoom)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    assert det.zooms and zoom.zooms and not first.zooms
+    calls = []
+    first_run = det._run
+    det._run = lambda *a, **k: calls.append(1) or first_run(*a, **k)
+    about = det.predict(rgb, centre=(200.0, 100.0))
+    assert calls == []  # the first stage did not run
+    assert about.allclose(GraspRects([216.0, 100.0, 0.4, 40.0, 10.0]), atol=1e-3), about
+    assert zoom.predict(rgb, centre=(200.0, 100.0)).allclose(about, atol=1e-6)  # a zoom model alone
+    # a centre off the image is moved onto its edge (a crop of black is nothing it trained on)
+    assert det.predict(rgb, centre=(-50.0, 100.0)).allclose(det.predict(rgb, centre=(0.0, 100.0)), atol=1e-6)
+    assert not det.predict(rgb).allclose(about, atol=1.0)  # without a centre: both stages
+    with pytest.raises(ValueError, match="needs a zoom stage: this detector has no refiner"):
+        first.predict(rgb, centre=(200.0, 100.0))
+    with pytest.raises(ValueError, match="centre must be finite"):
+        det.predict(rgb, centre=(np.nan, 100.0))
+
+
 def test_a_zoom_detector_alone_and_a_refiner_that_is_not_one_are_refused():
     zoom = _zoom_detector(GraspRects([31.5, 31.5, 0.0, 20.0, 5.0]))
     rgb = np.zeros((480, 640, 3), np.uint8)

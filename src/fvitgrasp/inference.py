@@ -310,6 +310,28 @@ class GraspDetector:
             raise ValueError(f"predict_about: {len(checked)} images but {len(centres)} centres")
         return self._run(checked, [(float(x), float(y)) for x, y in centres], batch_size)
 
-    def predict(self, rgb: np.ndarray) -> GraspRects:
-        """The predicted grasp rectangle of one ``(H, W, 3)`` uint8 RGB image, in its pixels."""
-        return self.predict_batch([check_rgb(rgb, "rgb")])[0]
+    @property
+    def zooms(self) -> bool:
+        """Whether :meth:`predict` takes a ``centre``: a zoom detector, or one with a refiner."""
+        return self.is_zoom or self.refiner is not None
+
+    def predict(self, rgb: np.ndarray, centre: tuple[float, float] | None = None) -> GraspRects:
+        """The predicted grasp rectangle of one ``(H, W, 3)`` uint8 RGB image, in its pixels.
+
+        ``centre`` ``(x, y)`` (image pixels): where the object is already known to be (e.g.
+        from a depth image). The zoom stage then crops about it and the first stage does not
+        run (about half the time of both stages); it needs a zoom stage (:attr:`zooms`).
+        """
+        rgb = check_rgb(rgb, "rgb")
+        if centre is None:
+            return self.predict_batch([rgb])[0]
+        zoom = self if self.is_zoom else self.refiner
+        if zoom is None:
+            raise ValueError("predict(centre=...) needs a zoom stage: this detector has no refiner "
+                             "(load it with refiner='auto' or a zoom checkpoint, or give no centre)")
+        x, y = (float(c) for c in centre)
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise ValueError(f"centre must be finite image pixels (x, y), found {centre!r}")
+        # a centre off the image would crop black, which no zoom model trained on
+        H, W = rgb.shape[:2]
+        return zoom.predict_about([rgb], [(min(max(x, 0.0), W - 1.0), min(max(y, 0.0), H - 1.0))])[0]

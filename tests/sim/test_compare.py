@@ -78,8 +78,10 @@ def test_compare_two_scenes_writes_both_tables_on_identical_seeds(drake_models, 
     assert all(r["t_first_render_s"] > 0 for r in episodes)
     table = (out / "compare.md").read_text()
     assert table.startswith("| per episode (mean) | geometric | hybrid |") and "start to plan" in table
-    assert "Detector drake-bin refined by drake-bin-zoom, run" in table  # the shipped detector, both stages
-    assert report["detector"]["refiner"] == "drake-bin-zoom"
+    # the shipped detector's zoom stage, cropped about the object the look found
+    assert "Detector drake-bin (its zoom stage drake-bin-zoom alone, cropped about the object's visible centre)" in table
+    assert report["detector"]["refiner"] == "drake-bin-zoom" and report["detector"]["zoom_centre"] == "object"
+    assert all(r["proposals"][0]["zoom_centre"] is not None for r in episodes if r["method"] == "hybrid")
     assert (out / "compare.png").stat().st_size > 5000
     # a rerun resumes; one with other settings is refused
     again = subprocess.run([sys.executable, "-c", _SCRIPT, str(out)], capture_output=True, text=True, timeout=600)

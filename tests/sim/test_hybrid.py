@@ -32,6 +32,20 @@ class FixedPredictor:
         return self.rects.corners() if self.as_corners else self.rects
 
 
+class ZoomPredictor(FixedPredictor):
+    """A predictor with a zoom stage: records the centre each call was given."""
+
+    zooms = True
+
+    def __init__(self, rect):
+        super().__init__(rect)
+        self.centres = []
+
+    def predict(self, rgb: np.ndarray, centre=None):
+        self.centres.append(centre)
+        return super().predict(rgb)
+
+
 def centre_pixel(view, p_W) -> np.ndarray:
     """Pixel of the cloud's centroid in the view's camera."""
     p_C = transform_points(invert_pose(view.X_WC), p_W.mean(axis=0, keepdims=True))
@@ -156,6 +170,28 @@ def test_fake_predictor_satisfies_the_protocol():
     assert isinstance(FixedPredictor([0, 0, 0, 10, 5]), GraspPredictor)
     with pytest.raises(TypeError, match="no predict"):
         HybridProposer(object())
+
+
+def test_the_zoom_stage_crops_about_the_objects_visible_centre():
+    from fvitgrasp.sim.proposers import object_centre_px
+
+    view = _top_down_view()
+    assert object_centre_px(view) is None  # no look points: the detector finds the object itself
+    # the box's top (rows 200-279, columns 280-359) lifted into the world: its projections'
+    # mean is the middle of those pixels
+    vv, uu = np.mgrid[200:280, 280:360]
+    from fvitgrasp.geometry.camera import backproject
+
+    view.object_points_W = transform_points(view.X_WC, backproject(uu.ravel(), vv.ravel(), 0.9, view.intrinsics))
+    np.testing.assert_allclose(object_centre_px(view), (319.5, 239.5), atol=1e-6)
+    zoom = ZoomPredictor([319.5, 239.5, 0.0, 40, 20])
+    _, _, info = HybridProposer(zoom).region(view)
+    assert zoom.centres == [pytest.approx((319.5, 239.5))] and info["zoom_centre"] == [319.5, 239.5]
+    HybridProposer(zoom, HybridSettings(zoom_on_object=False)).region(view)
+    assert zoom.centres[-1] is None  # the detector's own first stage
+    plain = FixedPredictor([319.5, 239.5, 0.0, 40, 20])  # no zoom stage: predict(rgb) only
+    _, _, info = HybridProposer(plain).region(view)
+    assert plain.calls == 1 and info["zoom_centre"] is None
 
 
 def test_region_grows_by_the_margin():

@@ -124,6 +124,7 @@ def handle(args: argparse.Namespace) -> int:
                           "refiner": None if getattr(det, "refiner", None) is None else
                           str(resolve_refiner(args.detector, args.detector_refiner)),
                           "refiner_backend": getattr(getattr(det, "refiner", None), "backend", None),
+                          "zoom_centre": args.zoom_centre if getattr(det, "zooms", False) else None,
                           "compile_s": round(getattr(det, "setup_s", 0.0), 2)}
     write_json(out / "compare.json", report)
     write_bytes_atomic(out / "compare.md", markdown_table(report) + "\n")
@@ -212,6 +213,11 @@ def markdown_table(report: dict) -> str:
     det = report.get("detector")
     if det:
         refined = f" refined by {det['refiner']}" if det.get("refiner") else ""
+        if det.get("zoom_centre") == "object":
+            refined = (f" (its zoom stage {det['refiner']} alone, cropped about the object's visible centre)"
+                       if det.get("refiner") else "")
+        elif det.get("zoom_centre") == "first-stage":
+            refined += ", about the first stage's prediction"
         lines.append(f"Detector {det['name']}{refined}, run {det['backend']}"
                      + (f" in {det['dtype']}" if det.get("dtype") else "")
                      + (f" (compiled once before the first episode, {det['compile_s']:.1f} s, not in any episode)."

@@ -53,6 +53,12 @@ def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | N
                    help="hybrid: the detector's arithmetic; auto is bf16 where the device computes it "
                         "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32 (default auto)")
     add_refiner_argument(p, "--detector-refiner", "hybrid: ")
+    p.add_argument("--zoom-centre", choices=("object", "first-stage"), default="object",
+                   help="hybrid: where the detector's zoom stage crops: about the object's visible "
+                        "centre, which the look's depth points already give (object: the first stage "
+                        "does not run, half the inference), or about the first stage's prediction "
+                        "(first-stage); without a refiner the one stage sees the whole image "
+                        "(default object)")
     p.add_argument("--margin-px", type=float, default=12.0,
                    help="hybrid: pixels added on every side of the predicted rectangle (default 12)")
     p.add_argument("--min-region-points", type=int, default=15,
@@ -304,6 +310,7 @@ def run_settings(args, method: str) -> dict:
                         detector_refiner=None if refiner is None else
                         hashlib.sha256(resolve_checkpoint(refiner).read_bytes()).hexdigest(),
                         detector_dtype=resolve_dtype(args.detector_dtype, torch.device(args.detector_device)),
+                        zoom_centre=args.zoom_centre if refiner is not None else None,
                         margin_px=args.margin_px, min_region_points=args.min_region_points,
                         region_seeds=args.region_seeds)
     return settings
@@ -408,7 +415,8 @@ def _proposer(args, method: str | None = None):
         refined = "" if detector.refiner is None else f", refiner {detector.refiner.backend}"
         print(f"detector: {detector.backend} {detector.dtype}{refined} ({detector.setup_s:.1f} s to compile)",
               file=sys.stderr, flush=True)
-    settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points)
+    settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points,
+                              zoom_on_object=args.zoom_centre == "object")
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
     return HybridProposer(detector, settings, search=search)
 

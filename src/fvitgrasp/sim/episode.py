@@ -535,8 +535,9 @@ def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
 
 
 def _plot_region(path: Path, view, proposal) -> str:
-    """Three panels: the camera image with the predicted rectangle and its grown region, the
-    region's pixel mask, and the region's cloud (searched) over the whole bin's (not built)."""
+    """Three panels: the camera image with the predicted rectangle, its grown region and the
+    zoom stage's crop centre; the region's pixel mask; the region's cloud (searched) over the
+    whole bin's (not built)."""
     import matplotlib.pyplot as plt
 
     from fvitgrasp.geometry.rects import GraspRects
@@ -549,6 +550,9 @@ def _plot_region(path: Path, view, proposal) -> str:
     if proposal.info.get("rect") is not None:
         rect = GraspRects(np.asarray([proposal.info["rect"]])).corners()[0]
         axes[0].fill(*rect.T, fill=False, ec="red", lw=1.5, label="predicted grasp")
+    if proposal.info.get("zoom_centre") is not None:
+        axes[0].plot(*proposal.info["zoom_centre"], "+", c="magenta", ms=12, mew=2,
+                     label="object's visible centre (zoom crop)")
     for poly in corners:
         axes[0].fill(*poly.T, fill=False, ec="yellow", lw=1.2, ls="--", label="region (grown)")
     # the pixels lifted: the grown rectangle, or the image of the world column under it

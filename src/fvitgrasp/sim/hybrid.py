@@ -53,7 +53,11 @@ class HybridSettings:
     ``context_voxel``: the look's sparse points of the whole object, thinned to this voxel
     (m), are what the region's candidates must keep the open gripper off beyond the region
     (``search_grasps(context_W=...)``); a finger (12 x 20 mm) cannot pass between points 8 mm
-    apart, and the test costs a tenth of the unthinned one's."""
+    apart, and the test costs a tenth of the unthinned one's. ``zoom_on_object``: a
+    predictor with a zoom stage (``predictor.zooms``) crops about the object's visible
+    centre in the image (the look's sparse points, projected) instead of running its first
+    stage to find it: depth has already said where the object is, so the detector's time
+    goes to where and how to grasp it (about half the inference)."""
 
     margin_px: float = 12.0
     min_w_px: float = 20.0
@@ -62,6 +66,7 @@ class HybridSettings:
     n_rects: int = 1
     column: bool = True
     context_voxel: float = 0.008
+    zoom_on_object: bool = True
 
 
 def as_rects(pred) -> GraspRects:

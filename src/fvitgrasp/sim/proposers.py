@@ -84,6 +84,20 @@ def gripper_width_px(view: BinView, rect, gripper=None) -> float:
     return float(view.intrinsics.fx * outer / np.median(z)) if len(z) else 0.0
 
 
+def object_centre_px(view: BinView) -> tuple[float, float] | None:
+    """Image pixel ``(x, y)`` at the middle of the object as the camera sees it: the mean
+    projection of the look's sparse object points (the visible silhouette's centroid); None
+    without points (the detector then finds the object itself)."""
+    from fvitgrasp.geometry.camera import invert_pose, project, transform_points
+
+    pts = view.object_points_W
+    if pts is None or len(pts) == 0:
+        return None
+    uv = project(transform_points(invert_pose(view.X_WC), pts), view.intrinsics)
+    uv = uv[np.isfinite(uv).all(axis=1)]
+    return (float(uv[:, 0].mean()), float(uv[:, 1].mean())) if len(uv) else None
+
+
 def _centre(points_W: np.ndarray | None) -> np.ndarray | None:
     return points_W.mean(axis=0) if points_W is not None and len(points_W) else None
 
@@ -186,14 +200,19 @@ class HybridProposer:
 
     def region(self, view: BinView) -> tuple[np.ndarray, float, dict]:
         """The predicted rectangles grown to the region: corners (N, 4, 2), the detector's
-        time (s) and what to record."""
+        time (s, the zoom centre's projection included) and what to record."""
         t0 = time.perf_counter()
-        rects = as_rects(self.predictor.predict(view.rgb))[: self.settings.n_rects]
+        centre = None
+        if self.settings.zoom_on_object and getattr(self.predictor, "zooms", False):
+            centre = object_centre_px(view)
+        pred = self.predictor.predict(view.rgb) if centre is None else self.predictor.predict(view.rgb, centre=centre)
+        rects = as_rects(pred)[: self.settings.n_rects]
         t_detector = time.perf_counter() - t0
         corners = (region_corners(rects, self.settings, gripper_width_px(view, rects.array[0]))
                    if len(rects) else np.zeros((0, 4, 2)))
         info = {"rect": [round(float(x), 2) for x in rects.array[0]] if len(rects) else None,
-                "region_corners": np.round(corners, 1).tolist()}
+                "region_corners": np.round(corners, 1).tolist(),
+                "zoom_centre": None if centre is None else [round(float(c), 1) for c in centre]}
         return corners, t_detector, info
 
     def propose(self, view: BinView, scenario, rng: np.random.Generator, checker) -> Proposal:
