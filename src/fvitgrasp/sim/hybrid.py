@@ -32,7 +32,9 @@ class GraspPredictor(Protocol):
 
     ``predict(rgb)`` takes an ``(H, W, 3)`` uint8 image and returns a
     :class:`~fvitgrasp.geometry.rects.GraspRects` or corners ``(N, 4, 2)`` / ``(4, 2)``
-    (Cornell order), best first.
+    (Cornell order), best first. A predictor with a zoom stage also says ``zooms = True``
+    and takes ``predict(rgb, centre=(x, y))``: the object is there, predict the grasp on it
+    (:attr:`HybridSettings.zoom_on_object`).
     """
 
     def predict(self, rgb: np.ndarray) -> GraspRects | np.ndarray: ...
