@@ -299,3 +299,29 @@ def test_refiner_checkpoints_load_by_path_and_auto_means_none_for_own_checkpoint
         GraspDetector.from_checkpoint(first, refiner=tmp_path / "nothing.safetensors")
     with pytest.raises(FileNotFoundError, match="checkpoint .*gone.safetensors does not exist"):
         GraspDetector.from_checkpoint(tmp_path / "gone.safetensors", refiner=zoom)
+
+
+def test_compile_zoom_compiles_the_zoom_stage_only_and_is_refused_without_one(tmp_path, monkeypatch):
+    import fvitgrasp.inference as inference
+
+    compiled = []
+    monkeypatch.setattr(inference.GraspDetector, "_compile",
+                        lambda self: (compiled.append(self.crop_centre), setattr(self, "backend", "compile")))
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    first = save_checkpoint(tmp_path / "first.safetensors", model,
+                            {"head_type": "rect_cossin", "img_size": 64, "crop_size": 200})
+    zoom = save_checkpoint(tmp_path / "zoom.safetensors", model,
+                           {"head_type": "rect_cossin", "img_size": 64, "crop_size": 96, "crop_centre": "grasp"})
+    det = GraspDetector.from_checkpoint(first, refiner=zoom, compile="zoom")
+    assert compiled == ["grasp"] and det.backend == "fast" and det.refiner.backend == "compile"
+    compiled.clear()
+    GraspDetector.from_checkpoint(first, refiner=zoom, compile=True)
+    assert sorted(compiled) == ["grasp", "image"]  # both stages
+    compiled.clear()
+    alone = GraspDetector.from_checkpoint(zoom, compile="zoom")  # a zoom checkpoint is its own zoom stage
+    assert compiled == ["grasp"] and alone.backend == "compile"
+    with pytest.raises(ValueError, match="compile='zoom': .*first.safetensors has no zoom stage"):
+        GraspDetector.from_checkpoint(first, compile="zoom")
+    with pytest.raises(ValueError, match="compile must be True, False or 'zoom'"):
+        GraspDetector.from_checkpoint(first, compile="yes")

@@ -23,6 +23,7 @@ Example::
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -129,8 +130,6 @@ class GraspDetector:
         dtype: str = "fp32",
         refiner: "GraspDetector | None" = None,
     ) -> None:
-        import time
-
         from fvitgrasp.models.fast import optimize_for_inference
 
         self.device = torch.device(device)
@@ -185,7 +184,7 @@ class GraspDetector:
 
     @classmethod
     def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True,
-                        compile: bool = False, dtype: str = "fp32",
+                        compile: bool | str = False, dtype: str = "fp32",
                         refiner: str | Path | None = "auto") -> "GraspDetector":
         """A checkpoint shipped in the package, by name (``"drake-bin"``; see
         :mod:`fvitgrasp.pretrained`), with its shipped zoom refiner (``refiner="auto"``) or
@@ -196,7 +195,7 @@ class GraspDetector:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
-                        fast: bool = True, compile: bool = False, dtype: str = "fp32",
+                        fast: bool = True, compile: bool | str = False, dtype: str = "fp32",
                         refiner: str | Path | None = "auto") -> "GraspDetector":
         """Load a checkpoint written by training (or by
         :func:`fvitgrasp.models.checkpoint_io.save_checkpoint`), or a shipped one by name.
@@ -206,9 +205,14 @@ class GraspDetector:
         a shipped checkpoint (:data:`fvitgrasp.pretrained.REFINERS`), none for any other
         (:func:`fvitgrasp.pretrained.resolve_refiner`).
         A checkpoint without a recorded ``crop_size`` is fed the largest centred square.
+        ``compile="zoom"`` compiles the zoom stage only (the first stage runs uncompiled):
+        for a caller that gives :meth:`predict` the object's centre, which never runs the
+        first stage, about half the compile time.
         """
         from fvitgrasp.pretrained import resolve_checkpoint, resolve_refiner
 
+        if compile not in (True, False, "zoom"):
+            raise ValueError(f"compile must be True, False or 'zoom' (the zoom stage only), found {compile!r}")
         first_path = resolve_checkpoint(path)
         refiner = resolve_refiner(path, refiner)
         if not first_path.exists():  # before a refiner loads (and perhaps compiles) for nothing
@@ -216,13 +220,21 @@ class GraspDetector:
         zoom = None
         if refiner is not None:
             try:
-                zoom = cls._load(resolve_checkpoint(refiner), device, fast, compile, dtype, None)
+                zoom = cls._load(resolve_checkpoint(refiner), device, fast, bool(compile), dtype, None)
             except (ValueError, FileNotFoundError) as exc:
                 raise type(exc)(f"refiner {refiner}: {exc}") from None
             if not zoom.is_zoom:
                 raise ValueError(f"refiner {refiner}: not a zoom checkpoint (trained with crop_centre "
                                  f"{zoom.crop_centre!r}; a refiner is trained with --crop-centre grasp)")
-        return cls._load(first_path, device, fast, compile, dtype, zoom)
+        detector = cls._load(first_path, device, fast, compile is True, dtype, zoom)
+        if compile == "zoom" and zoom is None:  # then the checkpoint itself must be the zoom stage
+            if not detector.is_zoom:
+                raise ValueError(f"compile='zoom': {first_path} has no zoom stage (no refiner, and it is "
+                                 "not a zoom checkpoint); use compile=True")
+            t0 = time.perf_counter()
+            detector._compile()
+            detector.setup_s += time.perf_counter() - t0
+        return detector
 
     @classmethod
     def _load(cls, path: Path, device, fast: bool, compile: bool, dtype: str,

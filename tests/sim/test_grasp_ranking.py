@@ -210,7 +210,7 @@ def test_synthetic_labels_keep_the_search_the_shipped_data_was_made_with():
 
     assert LABEL_SEARCH.max_feasible is None and LABEL_SEARCH.seeds_per_point is None
     assert (LABEL_SEARCH.n_seeds, LABEL_SEARCH.n_top_seeds, LABEL_SEARCH.clearance) == (120, 0, 0.003)
-    assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0
+    assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0 == LABEL_SEARCH.top_face_axis_weight
     assert LABEL_SEARCH.min_pad_overlap == -np.inf  # the pad-overlap filter came after that data
     assert not LABEL_SEARCH.jaws_clear and GraspSearchSettings().jaws_clear  # so did the wall-between-jaws check
 
@@ -278,3 +278,38 @@ def test_points_in_G_is_the_inverse_pose_applied_to_each_point():
     for k in range(7):
         expected = (np.linalg.inv(X_WG[k]) @ np.column_stack([p_W, np.ones(11)]).T).T[:, :3]
         np.testing.assert_allclose(P[k], expected, atol=1e-12)
+
+
+@pytest.mark.sim
+def test_a_thin_box_on_edge_seen_from_above_is_closed_along_its_narrow_axis(drake_models):
+    """Gelatin box 4107 (whole-bin drops): standing on edge 4.5 cm from a wall, the camera saw
+    only its 3 x 7 cm top; every candidate was a straight-down one, blind to the sides, and
+    the ranking took one 34 degrees off the narrow axis through the middle (no lever arm)
+    over one along it 1.5 cm off the middle. Closed across that diagonal on the box's
+    corners, the box turned in the pads and fell out while carried (both methods). Along the
+    narrow axis it is carried to the other bin."""
+    import dataclasses
+
+    from fvitgrasp.sim import perception
+    from fvitgrasp.sim.proposers import GeometricProposer
+    from fvitgrasp.sim.station import build_scene_diagram, settle_object
+    from fvitgrasp.sim.synthetic import _Scene
+
+    scenario = Scenario("009_gelatin_box", 4107)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    X_WO = settle_object(scenario)
+    thin_W = X_WO[:3, 2]  # the box's 2.8 cm axis
+    assert abs(thin_W[2]) < 0.05 and abs(X_WO[2, 1]) > 0.99, "the box no longer stands on edge here"
+    diagram, _, _ = build_scene_diagram(scenario, X_WO, include_picture=False)
+    view = perception.look(_Scene(diagram, scenario), diagram.CreateDefaultContext(), "bin1")
+    from fvitgrasp.sim.grasping import GripperCollisionChecker
+
+    checker = GripperCollisionChecker(scenario)
+
+    def first_off_axis(search):
+        found = GeometricProposer(search=search).propose(view, scenario, np.random.default_rng(0), checker).found
+        x = found.grasps.X_WG[found.order[0], :3, 0]
+        return np.degrees(np.arccos(min(1.0, abs(float(x @ thin_W)))))
+
+    assert first_off_axis(None) < 5.0
+    assert first_off_axis(GraspSearchSettings(top_face_axis_weight=1.0)) > 20.0  # the diagonal, before

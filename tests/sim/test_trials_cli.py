@@ -140,9 +140,11 @@ def test_the_hybrid_records_its_refiner_and_the_geometric_method_refuses_one(dra
     def args(refiner: str) -> argparse.Namespace:
         return argparse.Namespace(drop=None, scenario=None, detector=None, detector_refiner=refiner,
                                   detector_dtype="fp32", detector_device="cpu", margin_px=12.0,
-                                  min_region_points=15, region_seeds=None)
+                                  min_region_points=15, region_seeds=None, zoom_centre="object")
 
     auto, none = run_settings(args("auto"), "hybrid"), run_settings(args("none"), "hybrid")
+    # the zoom stage's crop centre counts only where there is a zoom stage
+    assert auto["zoom_centre"] == "object" and none["zoom_centre"] is None
     assert auto["detector"] == none["detector"]  # the same first stage
     assert none["detector_refiner"] is None and len(auto["detector_refiner"]) == 64  # drake-bin-zoom's hash
     assert run_settings(args("drake-bin-zoom"), "hybrid")["detector_refiner"] == auto["detector_refiner"]

@@ -119,7 +119,9 @@ def handle(args: argparse.Namespace) -> int:
     selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
     report = compare_report(selected)
     det = proposers["hybrid"].predictor
-    report["detector"] = {"name": args.detector, "backend": getattr(det, "backend", None),
+    zoom_only = args.zoom_centre == "object" and getattr(det, "refiner", None) is not None
+    running = det.refiner if zoom_only else det  # the stage the episodes ran (its backend)
+    report["detector"] = {"name": args.detector, "backend": getattr(running, "backend", None),
                           "dtype": getattr(det, "dtype", None),
                           "refiner": None if getattr(det, "refiner", None) is None else
                           str(resolve_refiner(args.detector, args.detector_refiner)),

@@ -46,9 +46,10 @@ def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | N
                         "(default: drake-bin, the detector trained on this station's scenes)")
     p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
     p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
-                   help="hybrid: torch.compile the detector once, before the first episode (15-35 s on a "
-                        "2-core CPU, not timed in any episode; then ~1.5x faster per image, same "
-                        "outputs); --no-detector-compile skips it (default: compile)")
+                   help="hybrid: torch.compile the detector once, before the first episode (the stages "
+                        "that run: with --zoom-centre object the zoom stage, ~15-20 s on a 2-core CPU; "
+                        "both stages ~25-35 s; not timed in any episode; then ~1.5x faster per image, "
+                        "same outputs); --no-detector-compile skips it (default: compile)")
     p.add_argument("--detector-dtype", choices=("fp32", "bf16", "auto"), default="auto",
                    help="hybrid: the detector's arithmetic; auto is bf16 where the device computes it "
                         "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32 (default auto)")
@@ -381,7 +382,8 @@ def _proposer(args, method: str | None = None):
 
     method = method or args.method
     hybrid_only = {"--detector": args.detector is not None, "--region-seeds": args.region_seeds is not None,
-                   "--detector-refiner": args.detector_refiner != "auto"}
+                   "--detector-refiner": args.detector_refiner != "auto",
+                   "--zoom-centre": args.zoom_centre != "object"}
     if method != "hybrid":
         given = [k for k, v in hybrid_only.items() if v]
         if given:
@@ -403,15 +405,24 @@ def _proposer(args, method: str | None = None):
     from fvitgrasp.devices import check_device
 
     check_device(args.detector_device, "--detector-device")
-    compile_ = args.detector_compile
+    from fvitgrasp.pretrained import resolve_refiner
+
+    # the zoom stage alone about the object's centre: the first stage never runs, so only
+    # the zoom stage is compiled (half the compile time)
+    zoom_only = args.zoom_centre == "object" and resolve_refiner(checkpoint, args.detector_refiner) is not None
+    compile_ = ("zoom" if zoom_only else True) if args.detector_compile else False
     if compile_:
-        print(f"compiling the detector {args.detector} (torch.compile, once per process; "
-              "--no-detector-compile skips it) ...", file=sys.stderr, flush=True)
+        print(f"compiling the detector {args.detector}{' (its zoom stage)' if zoom_only else ''} "
+              "(torch.compile, once per process; --no-detector-compile skips it) ...", file=sys.stderr, flush=True)
     detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_,
                                              dtype=args.detector_dtype,
                                              refiner=args.detector_refiner)
-    detector.predict(np.zeros((480, 640, 3), dtype=np.uint8))
-    if compile_:
+    blank = np.zeros((480, 640, 3), dtype=np.uint8)
+    detector.predict(blank, centre=(320.0, 240.0)) if zoom_only else detector.predict(blank)
+    if compile_ and zoom_only:
+        print(f"detector: zoom stage {detector.refiner.backend} {detector.refiner.dtype}, about the object's "
+              f"visible centre ({detector.setup_s:.1f} s to compile)", file=sys.stderr, flush=True)
+    elif compile_:
         refined = "" if detector.refiner is None else f", refiner {detector.refiner.backend}"
         print(f"detector: {detector.backend} {detector.dtype}{refined} ({detector.setup_s:.1f} s to compile)",
               file=sys.stderr, flush=True)

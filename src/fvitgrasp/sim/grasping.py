@@ -59,6 +59,8 @@ class GraspSearchSettings:
                                        # pads that close above the object catch nothing)
     axis_weight: float = 1.0           # ranking penalty x |sin| of the angle between the
                                        # horizontal closing axis and the preferred one
+    top_face_axis_weight: float = 2.0  # the same for straight-down candidates from upward faces,
+                                       # which see nothing of the sides they close on (see below)
     jaws_clear: bool = True            # a bin wall between the open jaws rejects a candidate
     free_clearance: float = GRASP_MIN_DISTANCE + IK_INFLUENCE_DISTANCE  # gripper <-> bins at the
                                        # grasp beyond which the planner's IK needs no distance constraint
@@ -191,6 +193,12 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     * Candidates whose pads reach less than ``min_pad_overlap`` below the highest point
       between the fingers are dropped: they close above the object (straight-down grasps on
       a flat box's top face whose fingertips end at that face caught nothing).
+    * Straight-down candidates seeded on upward faces pay ``top_face_axis_weight`` instead of
+      ``axis_weight`` for closing off the preferred axis: their antipodality is blind (the
+      camera sees the top, not the faces the pads meet), and a diagonal across a box's top
+      closes on two corners, a pivot: a thin box on edge (gelatin box, drop seed 4107) taken
+      34 degrees off its narrow axis through its middle rather than along it 1.5 cm off it
+      turned in the pads and fell out while carried.
     * Candidates whose pads reach less than ``min_grip_depth`` below the object's top
       between the fingers (:func:`grip_depth`) pay ``depth_weight`` per cm short.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
@@ -212,7 +220,11 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         mask = seed_mask
     obstacles = np.concatenate([bin_obstacle_boxes(b) for b in scenario.bins])
     n_seeds, n_top_seeds = seed_counts(len(p_W), s)
-    common = dict(n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles, max_grasps=s.max_grasps,
+    # Upward-face seeds take their yaws from the preferred axis in both samplers: the first
+    # one seeds them too when the cloud is nothing but flat faces (a thin box on edge seen
+    # from above), and random yaws there closed on it across a diagonal, a pivot it fell from.
+    yaw = None if closing_axis_W is None else float(np.arctan2(closing_axis_W[1], closing_axis_W[0]))
+    common = dict(top_face_yaw=yaw, n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles, max_grasps=s.max_grasps,
                   approach_distance=scenario.gripper.pregrasp_distance, top_down_weight=s.top_down_weight,
                   obstacles_between_jaws=s.jaws_clear)
     grasps = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_seeds,
@@ -224,9 +236,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     if seed_mask is not None:
         top &= np.asarray(seed_mask, dtype=bool)
     if n_top_seeds > 0 and top.sum() >= 3:
-        yaw = None if closing_axis_W is None else float(np.arctan2(closing_axis_W[1], closing_axis_W[0]))
-        down = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_top_seeds, seed_mask=top,
-                                       top_face_yaw=yaw, **common)
+        down = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_top_seeds, seed_mask=top, **common)
         grasps = _merge(grasps, down, s.max_grasps)
     K = len(grasps)
     if K == 0:
@@ -248,7 +258,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # how much of the pads' length reaches below the highest point between the fingers
     pad_overlap = depth_below_top + gripper.contact_length / 2
     if closing_axis_W is not None:
-        rank_score = rank_score - s.axis_weight * axis_misalignment(grasps.X_WG, closing_axis_W)
+        weight = np.where(grasps.top_face, s.top_face_axis_weight, s.axis_weight)
+        rank_score = rank_score - weight * axis_misalignment(grasps.X_WG, closing_axis_W)
     candidates = np.flatnonzero((grasps.top_down >= s.min_top_down) & (pad_overlap >= s.min_pad_overlap))
     candidates = candidates[np.argsort(-rank_score[candidates], kind="stable")]
     feasible = np.zeros(K, dtype=bool)

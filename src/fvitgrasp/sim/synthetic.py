@@ -175,7 +175,7 @@ class SceneLabels:
 #: between the jaws not checked), so the documented commands remake that data draw for draw
 #: while the episodes' search moves on.
 LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
-                                   depth_weight=0.0, axis_weight=0.0, min_pad_overlap=-np.inf, jaws_clear=False,
+                                   depth_weight=0.0, axis_weight=0.0, top_face_axis_weight=0.0, min_pad_overlap=-np.inf, jaws_clear=False,
                                    near_wall_weight=0.0)
 
 
