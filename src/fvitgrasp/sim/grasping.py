@@ -224,9 +224,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # one seeds them too when the cloud is nothing but flat faces (a thin box on edge seen
     # from above), and random yaws there closed on it across a diagonal, a pivot it fell from.
     yaw = None if closing_axis_W is None else float(np.arctan2(closing_axis_W[1], closing_axis_W[0]))
-    common = dict(top_face_yaw=yaw, n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles, max_grasps=s.max_grasps,
-                  approach_distance=scenario.gripper.pregrasp_distance, top_down_weight=s.top_down_weight,
-                  obstacles_between_jaws=s.jaws_clear)
+    common = dict(top_face_yaw=yaw, n_rotations=s.n_rotations, depths=s.depths, obstacles_W=obstacles,
+                  max_grasps=s.max_grasps, approach_distance=scenario.gripper.pregrasp_distance,
+                  top_down_weight=s.top_down_weight, obstacles_between_jaws=s.jaws_clear)
     grasps = sample_antipodal_grasps(p_W, n_W, gripper, rng, n_seeds=n_seeds,
                                      max_roll=np.deg2rad(s.max_roll_deg), seed_mask=mask, **common)
     # Upward faces give straight-down approaches with a horizontal closing axis; the first
