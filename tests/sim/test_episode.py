@@ -102,7 +102,7 @@ class _FixedRect:
         return self.rects
 
 
-def _whole_bin_hybrid_episode(obj: str, seed: int, rect):
+def _whole_bin_hybrid_episode(obj: str, seed: int, rect, search=None):
     import dataclasses
 
     from fvitgrasp.sim.episode import run_episode
@@ -111,7 +111,7 @@ def _whole_bin_hybrid_episode(obj: str, seed: int, rect):
 
     scenario = Scenario(obj, seed)
     scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
-    return run_episode(scenario, HybridProposer(_FixedRect(rect)))
+    return run_episode(scenario, HybridProposer(_FixedRect(rect), search=search))
 
 
 @pytest.mark.slow
@@ -120,15 +120,17 @@ def test_a_hybrid_re_pick_searches_the_whole_bin(drake_models, monkeypatch):
     it, and every candidate of that region slipped: three picks from the same region ended
     "after 3 pick attempts: object ended in bin1". A re-pick now searches the whole bin.
     Since the region's search also keeps the gripper off the look's points of the rest of
-    the box, the first pick holds; with that check blinded the region's pick slips again,
-    and the re-pick must come from the whole bin."""
+    the box, the first pick holds; with that check blinded (and straight-down candidates
+    ranked as before they paid twice the axis penalty) the region's pick slips again, and the
+    re-pick must come from the whole bin."""
     import fvitgrasp.sim.grasping as grasping
 
     rect = [418.21, 323.3, -0.76, 60.83, 14.42]
     rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, rect)
     assert rec.success and rec.n_attempts == 1, rec.reason
     monkeypatch.setattr(grasping, "gripper_hits_points", lambda X_WG, *a, **k: np.zeros(len(X_WG), bool))
-    rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, rect)
+    rec = _whole_bin_hybrid_episode("009_gelatin_box", 608, rect,
+                                    search=grasping.GraspSearchSettings(top_face_axis_weight=1.0))
     assert rec.success, rec.reason
     assert rec.n_attempts == 2
     assert [p["fallback"] for p in rec.proposals] == ["", "re-pick after a grasp that did not hold"]
