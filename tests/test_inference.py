@@ -278,13 +278,20 @@ def test_a_zoom_detector_alone_and_a_refiner_that_is_not_one_are_refused():
         zoom.predict_about([rgb], [(1.0, 2.0), (3.0, 4.0)])
 
 
-def test_refiner_checkpoints_load_by_path_and_auto_means_none_for_own_checkpoints(tmp_path):
+def _two_stage_checkpoints(tmp_path):
+    """(first, zoom): checkpoint paths of a first stage (200-px centre crop) and a zoom stage
+    (96-px crop about a given centre), the same tiny model."""
     torch.manual_seed(0)
     model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
     first = save_checkpoint(tmp_path / "first.safetensors", model,
                             {"head_type": "rect_cossin", "img_size": 64, "crop_size": 200})
     zoom = save_checkpoint(tmp_path / "zoom.safetensors", model,
                            {"head_type": "rect_cossin", "img_size": 64, "crop_size": 96, "crop_centre": "grasp"})
+    return first, zoom
+
+
+def test_refiner_checkpoints_load_by_path_and_auto_means_none_for_own_checkpoints(tmp_path):
+    first, zoom = _two_stage_checkpoints(tmp_path)
     assert GraspDetector.from_checkpoint(first).refiner is None  # "auto": not a shipped checkpoint
     det = GraspDetector.from_checkpoint(first, refiner=zoom)
     assert det.refiner is not None and det.refiner.is_zoom and det.refiner.crop_size == 96
@@ -307,12 +314,7 @@ def test_compile_zoom_compiles_the_zoom_stage_only_and_is_refused_without_one(tm
     compiled = []
     monkeypatch.setattr(inference.GraspDetector, "_compile",
                         lambda self: (compiled.append(self.crop_centre), setattr(self, "backend", "compile")))
-    torch.manual_seed(0)
-    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
-    first = save_checkpoint(tmp_path / "first.safetensors", model,
-                            {"head_type": "rect_cossin", "img_size": 64, "crop_size": 200})
-    zoom = save_checkpoint(tmp_path / "zoom.safetensors", model,
-                           {"head_type": "rect_cossin", "img_size": 64, "crop_size": 96, "crop_centre": "grasp"})
+    first, zoom = _two_stage_checkpoints(tmp_path)
     det = GraspDetector.from_checkpoint(first, refiner=zoom, compile="zoom")
     assert compiled == ["grasp"] and det.backend == "fast" and det.refiner.backend == "compile"
     compiled.clear()

@@ -38,6 +38,13 @@ from fvitgrasp.models.encoding import decode_outputs, input_affine, warp_to_tens
 MIN_IMAGE_SIDE = 16
 
 
+def _on_image(centre, image: np.ndarray) -> tuple[float, float]:
+    """``centre`` (x, y) moved onto ``image``: a crop about a centre off the image would be
+    black, which no zoom model trained on."""
+    H, W = image.shape[:2]
+    return float(np.clip(centre[0], 0, W - 1)), float(np.clip(centre[1], 0, H - 1))
+
+
 def check_rgb(image: Any, name: str = "image") -> np.ndarray:
     """``image`` as an ``(H, W, 3)`` uint8 array, or a ``ValueError`` saying what is wrong."""
     if not isinstance(image, np.ndarray):
@@ -305,9 +312,7 @@ class GraspDetector:
         coarse = self._run(checked, None, batch_size)
         if self.refiner is None:
             return coarse
-        # a centre regressed off the image would crop black, which no zoom model trained on
-        centres = [tuple(np.clip(r.centers[0], 0, (img.shape[1] - 1, img.shape[0] - 1)))
-                   for r, img in zip(coarse, checked)]
+        centres = [_on_image(r.centers[0], img) for r, img in zip(coarse, checked)]
         return self.refiner.predict_about(checked, centres, batch_size)
 
     def predict_about(self, images: Sequence[np.ndarray], centres: Sequence[tuple[float, float]],
@@ -344,6 +349,4 @@ class GraspDetector:
         x, y = (float(c) for c in centre)
         if not (np.isfinite(x) and np.isfinite(y)):
             raise ValueError(f"centre must be finite image pixels (x, y), found {centre!r}")
-        # a centre off the image would crop black, which no zoom model trained on
-        H, W = rgb.shape[:2]
-        return zoom.predict_about([rgb], [(min(max(x, 0.0), W - 1.0), min(max(y, 0.0), H - 1.0))])[0]
+        return zoom.predict_about([rgb], [_on_image((x, y), rgb)])[0]
