@@ -72,6 +72,10 @@ def test_a_flat_cracker_box_ends_quickly_as_ungraspable(drake_models):
     # a gelatin box leaning on a wall: the only feasible grasps pinched its top edge with the
     # fingertips and slipped off three times ("object ended in bin1")
     ("009_gelatin_box", 100, "pinch on the top edge"),
+    # a standing mustard bottle taken from above at 30 degrees: the plan bent joint 6 to 2.0
+    # rad, the station's plant pressed link 7 into link 5 (up to 470 N) from the pre-grasp on,
+    # and the bottle turned out of the pads while carried, onto the floor between the bins
+    ("006_mustard_bottle", 4504, "the arm pressed into itself"),
 ])
 def test_grasps_that_slipped_now_hold(drake_models, obj, seed, before):
     import dataclasses

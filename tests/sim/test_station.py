@@ -182,3 +182,42 @@ def test_no_keyframe_leaves_the_arm_on_a_bin_rim(drake_models, scenario, monkeyp
             assert planner.arm_distance(q, width) >= ARM_CLEARANCE, name
     else:
         assert f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin" in plan.reason
+
+
+def test_no_plan_presses_the_arm_into_itself(drake_models, monkeypatch):
+    """The planner's collision scene filters the robot's own pairs, the station's plant does
+    not: a plan for a standing mustard bottle taken from above at 30 degrees (drop seed 4504)
+    bent joint 6 to 2.0 rad, links 5 and 7 overlapped by up to 29 mm, and the bottle fell out
+    of the gripper while carried. Every keyframe now keeps SELF_CLEARANCE between the links."""
+    import dataclasses
+
+    import fvitgrasp.sim.planner as planner_module
+    from fvitgrasp.sim.planner import SELF_CLEARANCE, MotionPlanner
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario("006_mustard_bottle", 4504)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    planner = MotionPlanner(scenario)
+    home = np.array(scenario.iiwa_home)
+    bent = home.copy()
+    bent[5] = 1.9
+    assert planner.self_distance(home) > SELF_CLEARANCE and planner.self_distance(bent) < 0
+    X = np.array([[-0.44744, -0.44934, -0.77323, 0.64013],
+                  [0.8943, -0.21935, -0.39003, 0.00398],
+                  [0.00564, -0.86601, 0.49999, 0.1864],
+                  [0.0, 0.0, 0.0, 1.0]])
+    u, _, vt = np.linalg.svd(X[:3, :3])
+    X[:3, :3] = u @ vt  # the rounded rotation made orthonormal again
+    centre = np.array([0.5777, -0.02098, 0.11462])
+    names = [b.name for b in scenario.bins]
+    monkeypatch.setattr(planner_module, "SELF_CLEARANCE", -1.0)
+    before = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.45, centre)
+    assert before.success and min(planner.self_distance(q) for q in before.keyframes.values()) < -0.02  # as found
+    monkeypatch.undo()
+    plan = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.45, centre)
+    if plan.success:
+        for name, q in plan.keyframes.items():
+            width = 0.0 if name in ("lift", "preplace", "place") else None
+            assert planner.self_distance(q, width) >= SELF_CLEARANCE, name
+    else:
+        assert "own links" in plan.reason, plan.reason

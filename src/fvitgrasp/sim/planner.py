@@ -8,7 +8,9 @@ Drake's ``InverseKinematics`` for the keyframes
 with joint limits, a position and an orientation constraint on G, a minimum distance to the
 bins (a smaller one where the open fingers must reach into the bin) and a cost that keeps the
 arm near the previous keyframe; the arm's own links must keep ``ARM_CLEARANCE`` from the bins
-at every keyframe (checked after the solve; the plan is refused otherwise). The place pose is
+at every keyframe (checked after the solve; the plan is refused otherwise), and its own links
+``SELF_CLEARANCE`` from each other at every keyframe and along every segment (see
+:meth:`MotionPlanner.self_distance`). The place pose is
 the grasp pose carried by the rigid map that takes the source bin onto the target bin (the
 layout puts both at the same distance from the robot base), shifted so that the object's seen
 centre lands above the target bin's centre and raised by a clearance: the object is set down
@@ -42,6 +44,13 @@ IK_INFLUENCE_DISTANCE = 0.02  # m beyond the bound at which the IK's distance co
 # refused plans that held (a gelatin box beside a wall, seed 2703: failed at 5 mm for both
 # methods, picked at 0 and 2 mm), so the bound only rules out an arm on the rim.
 ARM_CLEARANCE = 0.002
+# m the iiwa's own links keep from each other (the pairs the plant does not filter: in practice
+# the box collision shapes of links 5 and 7, which meet when joint 6 bends past ~1.7 rad, 7 mm
+# apart at home). The planner's collision scene filters the robot's own pairs (they would make
+# every distance constraint against the bins active), but the station's plant does not: a plan
+# with joint 6 at 2.0 rad pressed link 7 into link 5 (up to 470 N) from the pre-grasp on, and
+# the mustard bottle of drop seed 4504 fell out of the gripper while carried, for both methods.
+SELF_CLEARANCE = 0.002
 
 
 @dataclass
@@ -121,6 +130,17 @@ class MotionPlanner:
         self.v_max = plant.GetVelocityUpperLimits()[self.iiwa_v_index]
         self.open_width = scenario.gripper.open_width
         self.n_ik = 0
+        # The robot alone, unfiltered but for Drake's default (bodies joined by a joint or a
+        # weld): its own links' distances, as the station's plant sees them. Same positions
+        # (iiwa 7 + WSG 2) in the same order as ``plant``'s.
+        robot_builder = DiagramBuilder()
+        self.robot_handles = add_scene(robot_builder, scenario, with_robot=True, with_object=False,
+                                       with_environment=False)
+        self.robot_diagram = robot_builder.Build()
+        self.robot_context = self.robot_diagram.CreateDefaultContext()
+        self.robot_plant_context = self.robot_handles.plant.GetMyMutableContextFromRoot(self.robot_context)
+        if self.robot_handles.plant.num_positions() != plant.num_positions():
+            raise RuntimeError("the robot-only plant's positions differ from the planner plant's")
         inspector = self.handles.scene_graph.model_inspector()
         arm_bodies = {int(i) for i in plant.GetBodyIndices(self.handles.iiwa)}
         self._arm_geometries = {
@@ -162,13 +182,29 @@ class MotionPlanner:
         return min((p.distance for p in self._close_pairs(q7, width, max_distance)
                     if p.id_A in arm or p.id_B in arm), default=max_distance)
 
+    def self_distance(self, q7: np.ndarray, width: float | None = None, max_distance: float = 0.05) -> float:
+        """Smallest signed distance between two of the robot's own geometries that the
+        station's plant lets touch (links 5 and 7 in practice), capped at ``max_distance``."""
+        sg = self.robot_handles.scene_graph
+        self.robot_handles.plant.SetPositions(self.robot_plant_context, self.full_q(q7, width))
+        query = sg.get_query_output_port().Eval(sg.GetMyContextFromRoot(self.robot_context))
+        return min((p.distance for p in query.ComputeSignedDistancePairwiseClosestPoints(max_distance)),
+                   default=max_distance)
+
     def segment_clear(self, qa: np.ndarray, qb: np.ndarray, margin: float, width: float | None = None,
-                      step: float = 0.05) -> bool:
-        """Whether the straight joint-space segment qa -> qb keeps ``margin`` from collisions
-        (sampled every ``step`` rad of the largest joint motion, end points excluded)."""
-        n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
-        for s in np.linspace(0, 1, n + 1)[1:-1]:
-            if self.min_distance(qa + s * (qb - qa), width, max_distance=margin + 0.01) < margin:
+                      step: float = 0.05, self_step: float = 0.25) -> bool:
+        """Whether the straight joint-space segment qa -> qb keeps ``margin`` from the bins
+        (sampled every ``step`` rad of the largest joint motion; ``margin`` 0: not checked) and
+        ``SELF_CLEARANCE`` between the robot's own links (every ``self_step`` rad: their
+        distance follows the wrist's bend, which moves monotonically along a straight segment
+        between two keyframes the IK kept clear), end points excluded."""
+        span = float(np.max(np.abs(qb - qa)))
+        checks = [(self_step, lambda q: self.self_distance(q, width, SELF_CLEARANCE + 0.01) >= SELF_CLEARANCE)]
+        if margin > 0:
+            checks.append((step, lambda q: self.min_distance(q, width, max_distance=margin + 0.01) >= margin))
+        for h, clear in checks:
+            n = max(2, int(np.ceil(span / h)))
+            if not all(clear(qa + s * (qb - qa)) for s in np.linspace(0, 1, n + 1)[1:-1]):
                 return False
         return True
 
@@ -186,7 +222,11 @@ class MotionPlanner:
         zero with zero gradient, so the constrained problem has the same optimum; otherwise the
         constrained problem is solved, started from it. When the unconstrained solve finds
         nothing, the constrained one (whose feasible set is a subset) is not tried: an
-        unreachable candidate costs one cheap solve."""
+        unreachable candidate costs one cheap solve.
+
+        The robot's own links are not kept apart here: the wrist's bend that brings links 5
+        and 7 together follows from the target pose (random restarts found no other answer
+        with less bend), so the plan checks them instead (:meth:`self_distance`)."""
         width = self.open_width if width is None else width
         q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
         if q is None or min_distance is None:
@@ -339,8 +379,11 @@ class MotionPlanner:
                 return Plan(False, f"inverse kinematics found no {name} configuration")
             if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
                 return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} configuration")
-            if path_margin > 0 and not self.segment_clear(q_prev, q, path_margin, width):
-                return Plan(False, f"the joint-space path to {name} collides with the bins")
+            if self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
+                return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
+                                   f"other at the {name} configuration")
+            if not self.segment_clear(q_prev, q, path_margin, width):
+                return Plan(False, f"the joint-space path to {name} collides with the bins or the arm itself")
             keyframes[name] = q
             q_prev = q
 

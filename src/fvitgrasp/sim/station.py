@@ -82,13 +82,16 @@ def _plant_config(scenario: Scenario):
 
 
 def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
-              with_robot: bool = True, with_object: bool = True, ground_rgba=None) -> SceneHandles:
+              with_robot: bool = True, with_object: bool = True, with_environment: bool = True,
+              ground_rgba=None) -> SceneHandles:
     """Add plant + scene graph with robot, gripper, bins and the object to ``builder``.
 
     The plant is finalized. The object is a free body whose *default* pose is ``X_WO``
     (4x4, pose of its body frame in world) when given, so every new context starts there.
     ``with_robot=False`` leaves out the iiwa and the WSG (used for the cheap settling drop);
-    ``with_object=False`` leaves out the object (the motion planner's collision scene).
+    ``with_object=False`` leaves out the object (the motion planner's collision scene);
+    ``with_environment=False`` leaves out the floor and the bins (with ``with_object=False``:
+    the robot alone, whose own links the planner keeps apart).
     """
     from pydrake.math import RigidTransform
     from pydrake.multibody.plant import AddMultibodyPlant
@@ -106,12 +109,10 @@ def add_scene(builder, scenario: Scenario, *, X_WO: np.ndarray | None = None,
         plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa),
                          plant.GetFrameByName("body", wsg), X_7G())
 
-    if ground_rgba is None:
-        add_ground(plant)
-    else:
-        add_ground(plant, rgba=ground_rgba)
+    if with_environment:
+        add_ground(plant, **({} if ground_rgba is None else {"rgba": ground_rgba}))
     bins = {}
-    for spec in scenario.bins:
+    for spec in scenario.bins if with_environment else ():
         parser.SetAutoRenaming(True)
         (bin_instance,) = parser.AddModels(url=BIN_URL)
         plant.RenameModelInstance(bin_instance, spec.name)
