@@ -87,6 +87,36 @@ def test_region_lifts_only_its_pixels_and_excludes_floor_and_walls():
     assert view_cloud(view, CloudSettings(voxel_size=1e-4))[2] == 80 * 80
 
 
+@pytest.mark.parametrize("tilt_deg", [0.0, 25.0])
+def test_object_points_are_every_other_pixel_lifted_and_cropped(tilt_deg):
+    """The look's sparse points come from cached world rays, height first; they must be the
+    plain back-projection of every second pixel (bad depths skipped), cropped to the bin, for
+    each camera pose (the cache is keyed by it: the second pose must not get the first's rays)."""
+    import dataclasses
+
+    from fvitgrasp.geometry.camera import backproject
+    from fvitgrasp.geometry.pointcloud import crop_box
+    from fvitgrasp.sim.perception import object_points
+
+    view = _top_down_view()
+    depth = view.depth.copy()
+    depth[100:110, 100:110] = np.inf   # too far
+    depth[120:125, 100:110] = 0.0      # no return
+    depth[130:135, 100:110] = np.nan
+    c, s = np.cos(np.deg2rad(tilt_deg)), np.sin(np.deg2rad(tilt_deg))
+    X_WC = view.X_WC.copy()
+    X_WC[:3, :3] = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ X_WC[:3, :3]
+    view = dataclasses.replace(view, depth=depth, X_WC=X_WC)
+    v, u = np.mgrid[0:480:2, 0:640:2]
+    z = depth[v, u].ravel().astype(float)
+    ok = np.isfinite(z) & (z > 0)
+    p_W = transform_points(X_WC, backproject(u.ravel()[ok], v.ravel()[ok], z[ok], view.intrinsics))
+    expected = p_W[crop_box(p_W, view.crop_lo_W, view.crop_hi_W)]
+    got = object_points(view)
+    assert len(expected) > 100
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+
+
 def _standing_box_view() -> tuple[BinView, float]:
     """The top-down camera of :func:`_top_down_view` over a 10 cm high box whose footprint is
     x in [0.1, 0.2], y in [-0.05, 0.05]: its top face, and its side face x = 0.1, which faces

@@ -16,6 +16,7 @@ the same for a real camera. :func:`observe_bin` does both steps for the whole bi
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,15 +134,37 @@ def look(station, context, bin_name: str, settings: CloudSettings | None = None)
 def object_points(view: BinView, stride: int = 2) -> np.ndarray:
     """World points (N, 3) of every ``stride``-th pixel (in u and v) that lie inside the
     bin's interior: no downsampling, no normals. Enough to tell whether the bin holds the
-    object and how large it is, at a fraction of a cloud's cost."""
+    object and how large it is, at a fraction of a cloud's cost.
+
+    Every method's look computes them, so they are lifted along the camera's world rays
+    (fixed for a camera: cached, :func:`_world_rays`), ``p_W = p_WC + z * r_W``, height
+    first: the floor, most of the pixels, is cut before anything else is computed for it."""
     d = np.asarray(view.depth)
-    sub = d[::stride, ::stride]
-    K = view.intrinsics
-    K_sub = CameraIntrinsics(sub.shape[1], sub.shape[0], K.fx / stride, K.fy / stride,
-                             K.cx / stride, K.cy / stride)
-    p_C, _ = depth_to_points_C(sub, K_sub, view.depth_range[0], view.depth_range[1])
-    p_W = transform_points(view.X_WC, p_C)
+    if d.ndim == 3:
+        d = d[:, :, 0]
+    z = d[::stride, ::stride].ravel()
+    lo_d, hi_d = view.depth_range
+    K, X = view.intrinsics, np.asarray(view.X_WC, dtype=float)
+    rays_W = _world_rays(K.width, K.height, K.fx, K.fy, K.cx, K.cy, stride, X.tobytes())
+    with np.errstate(invalid="ignore"):
+        height = X[2, 3] + z * rays_W[2]
+        keep = np.flatnonzero((z > 0) & (z >= lo_d) & (z <= hi_d) & (height >= view.crop_lo_W[2])
+                              & (height <= view.crop_hi_W[2]))
+    p_W = X[:3, 3] + z[keep, None] * rays_W[:, keep].T
     return p_W[crop_box(p_W, view.crop_lo_W, view.crop_hi_W)]
+
+
+@functools.lru_cache(maxsize=8)
+def _world_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: float, stride: int,
+                X_WC_bytes: bytes) -> np.ndarray:
+    """(3, n) world directions of every ``stride``-th pixel's ray (row-major), scaled so that
+    ``p_W = p_WC + z * ray`` for a pixel at z-depth ``z``. Read-only: it is shared."""
+    X_WC = np.frombuffer(X_WC_bytes, dtype=float).reshape(4, 4)
+    v, u = np.mgrid[0:height:stride, 0:width:stride]
+    rays_C = backproject(u.ravel(), v.ravel(), np.ones(u.size), CameraIntrinsics(width, height, fx, fy, cx, cy))
+    rays = np.ascontiguousarray(X_WC[:3, :3] @ rays_C.T)
+    rays.flags.writeable = False
+    return rays
 
 
 def polygon_pixels(polygons_uv, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:

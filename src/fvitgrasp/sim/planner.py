@@ -51,6 +51,11 @@ ARM_CLEARANCE = 0.002
 # with joint 6 at 2.0 rad pressed link 7 into link 5 (up to 470 N) from the pre-grasp on, and
 # the mustard bottle of drop seed 4504 fell out of the gripper while carried, for both methods.
 SELF_CLEARANCE = 0.002
+# degrees the keyframes away from the object (lift, pre-place: carrying it; retreat: empty)
+# may turn the gripper from their pose's orientation when that keeps links 5 and 7 apart:
+# raised 20-30 cm at the same tilt, a grasp taken from above at 30 degrees needs the wrist
+# bent further than at the grasp.
+CARRY_TILT_DEG = 20.0
 
 
 @dataclass
@@ -226,7 +231,8 @@ class MotionPlanner:
 
         The robot's own links are not kept apart here: the wrist's bend that brings links 5
         and 7 together follows from the target pose (random restarts found no other answer
-        with less bend), so the plan checks them instead (:meth:`self_distance`)."""
+        with less bend), so the plan checks them instead (:meth:`self_distance`) and lets the
+        carrying keyframes turn (:meth:`_relieve_wrist`)."""
         width = self.open_width if width is None else width
         q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
         if q is None or min_distance is None:
@@ -236,13 +242,25 @@ class MotionPlanner:
             return q
         return self._solve_ik(X_WG_target, q_seed, q, pos_tol, theta_tol, min_distance, width)
 
+    def _relieve_wrist(self, X_WG_target: np.ndarray, q_seed: np.ndarray, q: np.ndarray,
+                       min_distance: float | None, width: float) -> np.ndarray | None:
+        """A keyframe away from the object whose answer ``q`` brings the robot's own links closer than
+        ``SELF_CLEARANCE``, solved again with that bound (on the robot-only plant) and the
+        gripper free to turn up to ``CARRY_TILT_DEG`` from ``X_WG_target``; None if none."""
+        q2 = self._solve_ik(X_WG_target, q_seed, q, 0.002, np.deg2rad(CARRY_TILT_DEG), min_distance, width,
+                            self_clearance=True)
+        if q2 is None or self.self_distance(q2, width, SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
+            return None
+        return q2
+
     def _solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, q_guess: np.ndarray, pos_tol: float,
-                  theta_tol: float, min_distance: float | None, width: float) -> np.ndarray | None:
+                  theta_tol: float, min_distance: float | None, width: float,
+                  self_clearance: bool = False) -> np.ndarray | None:
         """One ``InverseKinematics`` program: G's pose within the tolerances, joint limits, the
-        fingers at ``width``, optionally the bins' distance bound; cost ``|q - q_seed|^2``,
-        started at ``q_guess``."""
+        fingers at ``width``, optionally the bins' distance bound and the robot's own links'
+        ``SELF_CLEARANCE``; cost ``|q - q_seed|^2``, started at ``q_guess``."""
         from pydrake.math import RotationMatrix
-        from pydrake.multibody.inverse_kinematics import InverseKinematics
+        from pydrake.multibody.inverse_kinematics import InverseKinematics, MinimumDistanceLowerBoundConstraint
         from pydrake.solvers import Solve
 
         self.n_ik += 1
@@ -256,6 +274,11 @@ class MotionPlanner:
         if min_distance is not None:
             ik.AddMinimumDistanceLowerBoundConstraint(min_distance, IK_INFLUENCE_DISTANCE)
         prog = ik.get_mutable_prog()
+        if self_clearance:
+            self.robot_handles.plant.SetPositions(self.robot_plant_context, self.full_q(q_guess, width))
+            prog.AddConstraint(MinimumDistanceLowerBoundConstraint(
+                self.robot_handles.plant, SELF_CLEARANCE, self.robot_plant_context,
+                influence_distance_offset=IK_INFLUENCE_DISTANCE), q)
         finger = np.array([-width / 2, width / 2])
         prog.AddBoundingBoxConstraint(finger, finger, q[self.wsg_q_index])
         prog.AddQuadraticErrorCost(np.eye(len(self.iiwa_q_index)), q_seed, q[self.iiwa_q_index])
@@ -377,6 +400,12 @@ class MotionPlanner:
                               width=self.open_width if name in ("grasp", "place") else width)
             if q is None:
                 return Plan(False, f"inverse kinematics found no {name} configuration")
+            if name in ("lift", "preplace", "retreat") and \
+                    self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
+                q = self._relieve_wrist(poses[name], seed, q, min_dist, width)
+                if q is None:
+                    return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
+                                       f"other at the {name} configuration, also turned by {CARRY_TILT_DEG:g} deg")
             if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
                 return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} configuration")
             if self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
