@@ -223,13 +223,13 @@ def test_no_plan_presses_the_arm_into_itself(drake_models, monkeypatch):
         assert "own links" in plan.reason, plan.reason
 
 
-def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_itself(drake_models, monkeypatch):
+def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_itself(drake_models):
     """A standing mustard bottle (the demo's scene, seed 3) taken from above at 30 degrees:
-    raised 27 cm at the same tilt, the lift needs joint 6 bent until links 5 and 7 meet. The
-    keyframes away from the object may turn the gripper up to CARRY_TILT_DEG instead; the
-    approach, the grasp and the place keep their poses (2 degrees)."""
-    import fvitgrasp.sim.planner as planner_module
-    from fvitgrasp.sim.planner import CARRY_TILT_DEG, SELF_CLEARANCE, MotionPlanner
+    raised 27 cm at the same tilt, the lift needs joint 6 bent until links 5 and 7 meet. Such
+    a plan is refused and says where (``bent_at``); with ``turn=True`` the keyframes away from
+    the object may turn the gripper up to CARRY_TILT_DEG instead, while the approach, the
+    grasp and the place keep their poses (2 degrees)."""
+    from fvitgrasp.sim.planner import CARRY_TILT_DEG, SELF_CLEARANCE, TURNABLE, MotionPlanner
     from fvitgrasp.sim.scenario import Scenario
 
     scenario = Scenario("006_mustard_bottle", 3)
@@ -243,7 +243,9 @@ def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_i
     X[:3, :3] = u @ vt
     centre = np.array([0.54086, -0.0383, 0.11292])
     names = [b.name for b in scenario.bins]
-    plan = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.459, centre)
+    held = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.459, centre)
+    assert not held.success and "own links" in held.reason and held.bent_at == "lift"
+    plan = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.459, centre, turn=True)
     assert plan.success, plan.reason
 
     def turned_deg(q, X_target):
@@ -254,9 +256,6 @@ def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_i
     for name, q in plan.keyframes.items():
         width = 0.0 if name in ("lift", "preplace", "place") else None
         assert planner.self_distance(q, width) >= SELF_CLEARANCE - 1e-4, name
-        limit = CARRY_TILT_DEG if name in ("lift", "preplace", "retreat") else 2.0
+        limit = CARRY_TILT_DEG if name in TURNABLE else 2.0
         assert turned[name] <= limit + 0.1, (name, turned[name])
     assert turned["lift"] > 2.5  # it did turn
-    monkeypatch.setattr(planner_module, "CARRY_TILT_DEG", 2.0)
-    held = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.459, centre)
-    assert not held.success and "own links" in held.reason and "lift" in held.reason

@@ -259,7 +259,12 @@ class _Episode:
         return plan, reasons
 
     def plan(self, proposal, source: str, target: str):
-        """The first of the best candidates that plans, or (None, reasons)."""
+        """The first of the best candidates that plans, or (None, reasons).
+
+        Candidates refused only because a keyframe away from the object bends the wrist into
+        itself are tried again, if none plans, with those keyframes free to turn the gripper
+        (``plan_pick_and_place(turn=True)``): a last resort, as turning while the object
+        still touches the bin can pry it out of the pads."""
         rec, found = self.rec, proposal.found
         object_centre_W = self.object_centre_W
         rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
@@ -268,20 +273,24 @@ class _Episode:
         # a re-pick does not repeat a grasp that already failed to hold (unless nothing else is left)
         order = [r for r in found.order if not repeats_a_failure(found.grasps.X_WG[r], self.failed_X_WG)] \
             or list(found.order)
-        for rank in order[: self.opts.max_plan_attempts]:
-            X_WG = found.grasps.X_WG[rank]
-            # how far the object reaches below G: from the whole object the look saw, not the
-            # searched cloud, which for the hybrid is the detected region only (a standing box's
-            # top face: its bottom, 20 cm lower, would drag over the bin wall)
-            hang = X_WG[2, 3] - lowest_point_z(proposal.p_W, self.object_bottom_z)
-            lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
-            candidate = self.tools.planner.plan_pick_and_place(X_WG, q_now, self.ctx.get_time(), source,
-                                                               target, lift_z, object_centre_W)
-            rec.n_ik_solves += candidate.n_ik_solves
-            if candidate.success:
-                rec.grasp_rank, rec.grasp_score = int(rank), float(found.grasps.score[rank])
-                return candidate, reasons
-            reasons.append(candidate.reason)
+        bent = []
+        for turn, ranks in ((False, order[: self.opts.max_plan_attempts]), (True, bent)):
+            for rank in list(ranks):
+                X_WG = found.grasps.X_WG[rank]
+                # how far the object reaches below G: from the whole object the look saw, not the
+                # searched cloud, which for the hybrid is the detected region only (a standing box's
+                # top face: its bottom, 20 cm lower, would drag over the bin wall)
+                hang = X_WG[2, 3] - lowest_point_z(proposal.p_W, self.object_bottom_z)
+                lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
+                candidate = self.tools.planner.plan_pick_and_place(X_WG, q_now, self.ctx.get_time(), source,
+                                                                   target, lift_z, object_centre_W, turn=turn)
+                rec.n_ik_solves += candidate.n_ik_solves
+                if candidate.success:
+                    rec.grasp_rank, rec.grasp_score = int(rank), float(found.grasps.score[rank])
+                    return candidate, reasons
+                reasons.append(candidate.reason)
+                if not turn and candidate.bent_at:
+                    bent.append(rank)
         return None, reasons
 
     def execute(self, plan) -> None:

@@ -52,10 +52,12 @@ ARM_CLEARANCE = 0.002
 # the mustard bottle of drop seed 4504 fell out of the gripper while carried, for both methods.
 SELF_CLEARANCE = 0.002
 # degrees the keyframes away from the object (lift, pre-place: carrying it; retreat: empty)
-# may turn the gripper from their pose's orientation when that keeps links 5 and 7 apart:
-# raised 20-30 cm at the same tilt, a grasp taken from above at 30 degrees needs the wrist
-# bent further than at the grasp.
+# may turn the gripper from their pose's orientation when that keeps links 5 and 7 apart
+# (``plan_pick_and_place(turn=True)``): raised 20-30 cm at the same tilt, a grasp taken from
+# above at 30 degrees needs the wrist bent further than at the grasp. A last resort: turning
+# while the object still touches the bin pried a cracker box (seed 4407) out of the pads.
 CARRY_TILT_DEG = 20.0
+TURNABLE = ("lift", "preplace", "retreat")
 
 
 @dataclass
@@ -71,6 +73,7 @@ class Plan:
     times: dict = field(default_factory=dict)       # name -> sim time of arrival (s)
     t_end: float = 0.0
     n_ik_solves: int = 0
+    bent_at: str = ""  # a keyframe of ``TURNABLE`` where the wrist bent into itself (refused, see turn=)
 
 
 def _translate(X: np.ndarray, d_W) -> np.ndarray:
@@ -310,14 +313,17 @@ class MotionPlanner:
 
     def plan_pick_and_place(self, X_WG_grasp: np.ndarray, q_start: np.ndarray, t_start: float,
                             source_bin: str, target_bin: str, lift_z: float,
-                            object_centre_W=None) -> Plan:
+                            object_centre_W=None, *, turn: bool = False) -> Plan:
         """Plan one pick at ``X_WG_grasp`` in ``source_bin`` and a place in ``target_bin``.
 
         ``lift_z`` is the world height the gripper frame rises to before moving across (the
         caller derives it from the object's cloud so the object clears the rims).
         ``object_centre_W`` (the seen object's centre) is set down above the target bin's
         centre (see :meth:`place_map`); None keeps the mirrored pose. Both symmetric
-        versions of the grasp (rotated by pi about the approach axis) are tried.
+        versions of the grasp (rotated by pi about the approach axis) are tried. ``turn``
+        lets the lift, the pre-place and the retreat turn the gripper by up to
+        ``CARRY_TILT_DEG`` where their pose would bend the wrist into itself (else such a
+        plan is refused); the episode asks for it only when no candidate plans without.
         """
         tm = self.scenario.timings
         gr = self.scenario.gripper
@@ -327,6 +333,7 @@ class MotionPlanner:
         # seeds for the place keyframes: the pick's, turned by the bins' yaw about the base
         base_yaw = self._base_yaw(self.place_map(source_bin, target_bin))
         last_reason = "inverse kinematics found no pre-grasp configuration"
+        bent_at = ""
         for flip in (0.0, np.pi):  # the gripper is symmetric about its approach axis
             X_grasp = X_WG_grasp @ _rot_y(flip)
             poses = {
@@ -338,12 +345,13 @@ class MotionPlanner:
             poses["place"] = _translate(X_place_map @ X_grasp, [0, 0, tm.place_clearance])
             poses["retreat"] = _translate(poses["place"], -gr.pregrasp_distance * (X_place_map[:3, :3] @ approach_W))
             poses["retreat"][2, 3] = max(poses["retreat"][2, 3], poses["preplace"][2, 3] - 0.1)
-            plan = self._plan_keyframes(poses, q_start, t_start, base_yaw)
+            plan = self._plan_keyframes(poses, q_start, t_start, base_yaw, turn=turn)
             if plan.success:  # the first feasible version is taken (keeps planning fast)
                 plan.n_ik_solves = self.n_ik - n_ik0
                 return plan
             last_reason = plan.reason
-        return Plan(False, last_reason, n_ik_solves=self.n_ik - n_ik0)
+            bent_at = bent_at or plan.bent_at
+        return Plan(False, last_reason, n_ik_solves=self.n_ik - n_ik0, bent_at=bent_at)
 
     def joint_path(self, qs: list, t_start: float):
         """(trajectory, t_end): straight joint-space segments through the configurations
@@ -374,7 +382,7 @@ class MotionPlanner:
         return float(np.arctan2(R[1, 0], R[0, 0]))
 
     def _plan_keyframes(self, poses: dict, q_start: np.ndarray, t_start: float,
-                        base_yaw: float | None = None) -> Plan:
+                        base_yaw: float | None = None, turn: bool = False) -> Plan:
         from pydrake.trajectories import PiecewisePolynomial
 
         tm = self.scenario.timings
@@ -400,7 +408,7 @@ class MotionPlanner:
                               width=self.open_width if name in ("grasp", "place") else width)
             if q is None:
                 return Plan(False, f"inverse kinematics found no {name} configuration")
-            if name in ("lift", "preplace", "retreat") and \
+            if turn and name in TURNABLE and \
                     self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
                 q = self._relieve_wrist(poses[name], seed, q, min_dist, width)
                 if q is None:
@@ -410,7 +418,7 @@ class MotionPlanner:
                 return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} configuration")
             if self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
                 return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
-                                   f"other at the {name} configuration")
+                                   f"other at the {name} configuration", bent_at=name if name in TURNABLE else "")
             if not self.segment_clear(q_prev, q, path_margin, width):
                 return Plan(False, f"the joint-space path to {name} collides with the bins or the arm itself")
             keyframes[name] = q
