@@ -115,6 +115,8 @@ def test_object_points_are_every_other_pixel_lifted_and_cropped(tilt_deg):
     got = object_points(view)
     assert len(expected) > 100
     np.testing.assert_allclose(got, expected, atol=1e-9)
+    with pytest.raises(ValueError, match=r"camera 'camera1' has shape \(240, 320\) but its intrinsics are 640x480"):
+        object_points(dataclasses.replace(view, depth=depth[::2, ::2]))
 
 
 def _standing_box_view() -> tuple[BinView, float]:

@@ -140,16 +140,19 @@ def object_points(view: BinView, stride: int = 2) -> np.ndarray:
     (fixed for a camera: cached, :func:`_world_rays`), ``p_W = p_WC + z * r_W``, height
     first: the floor, most of the pixels, is cut before anything else is computed for it."""
     d = np.asarray(view.depth)
-    if d.ndim == 3:
+    if d.ndim == 3 and d.shape[2] == 1:
         d = d[:, :, 0]
+    K, X = view.intrinsics, np.asarray(view.X_WC, dtype=float)
+    if d.shape != (K.height, K.width):
+        raise ValueError(f"depth image of camera {view.camera_name!r} has shape {d.shape} but its "
+                         f"intrinsics are {K.width}x{K.height} (WxH)")
     z = d[::stride, ::stride].ravel()
     lo_d, hi_d = view.depth_range
-    K, X = view.intrinsics, np.asarray(view.X_WC, dtype=float)
     rays_W = _world_rays(K.width, K.height, K.fx, K.fy, K.cx, K.cy, stride, X.tobytes())
     with np.errstate(invalid="ignore"):
         height = X[2, 3] + z * rays_W[2]
-        keep = np.flatnonzero((z > 0) & (z >= lo_d) & (z <= hi_d) & (height >= view.crop_lo_W[2])
-                              & (height <= view.crop_hi_W[2]))
+        keep = np.flatnonzero(np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)
+                              & (height >= view.crop_lo_W[2]) & (height <= view.crop_hi_W[2]))
     p_W = X[:3, 3] + z[keep, None] * rays_W[:, keep].T
     return p_W[crop_box(p_W, view.crop_lo_W, view.crop_hi_W)]
 
