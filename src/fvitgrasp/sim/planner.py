@@ -204,8 +204,8 @@ class MotionPlanner:
         """Whether the straight joint-space segment qa -> qb keeps ``margin`` from the bins
         (sampled every ``step`` rad of the largest joint motion; ``margin`` 0: not checked) and
         ``SELF_CLEARANCE`` between the robot's own links (every ``self_step`` rad: their
-        distance follows the wrist's bend, which moves monotonically along a straight segment
-        between two keyframes the IK kept clear), end points excluded."""
+        distance follows mostly joint 6's bend, which changes linearly along a straight
+        joint-space segment between two keyframes already checked), end points excluded."""
         span = float(np.max(np.abs(qb - qa)))
         checks = [(self_step, lambda q: self.self_distance(q, width, SELF_CLEARANCE + 0.01) >= SELF_CLEARANCE)]
         if margin > 0:
@@ -234,8 +234,9 @@ class MotionPlanner:
 
         The robot's own links are not kept apart here: the wrist's bend that brings links 5
         and 7 together follows from the target pose (random restarts found no other answer
-        with less bend), so the plan checks them instead (:meth:`self_distance`) and lets the
-        carrying keyframes turn (:meth:`_relieve_wrist`)."""
+        with less bend), so the plan checks them instead (:meth:`self_distance`) and, asked to
+        (``plan_pick_and_place(turn=True)``), lets the keyframes away from the object turn
+        (:meth:`_relieve_wrist`)."""
         width = self.open_width if width is None else width
         q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
         if q is None or min_distance is None:
