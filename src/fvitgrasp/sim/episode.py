@@ -275,7 +275,7 @@ class _Episode:
             or list(found.order)
         bent = []
         for turn, ranks in ((False, order[: self.opts.max_plan_attempts]), (True, bent)):
-            for rank in list(ranks):
+            for rank in ranks:
                 X_WG = found.grasps.X_WG[rank]
                 # how far the object reaches below G: from the whole object the look saw, not the
                 # searched cloud, which for the hybrid is the detected region only (a standing box's

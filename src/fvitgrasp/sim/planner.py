@@ -199,6 +199,10 @@ class MotionPlanner:
         return min((p.distance for p in query.ComputeSignedDistancePairwiseClosestPoints(max_distance)),
                    default=max_distance)
 
+    def self_clear(self, q7: np.ndarray, width: float | None = None) -> bool:
+        """Whether the robot's own links keep ``SELF_CLEARANCE`` apart at iiwa angles ``q7``."""
+        return self.self_distance(q7, width, max_distance=SELF_CLEARANCE + 0.01) >= SELF_CLEARANCE
+
     def segment_clear(self, qa: np.ndarray, qb: np.ndarray, margin: float, width: float | None = None,
                       step: float = 0.05, self_step: float = 0.25) -> bool:
         """Whether the straight joint-space segment qa -> qb keeps ``margin`` from the bins
@@ -207,7 +211,7 @@ class MotionPlanner:
         distance follows mostly joint 6's bend, which changes linearly along a straight
         joint-space segment between two keyframes already checked), end points excluded."""
         span = float(np.max(np.abs(qb - qa)))
-        checks = [(self_step, lambda q: self.self_distance(q, width, SELF_CLEARANCE + 0.01) >= SELF_CLEARANCE)]
+        checks = [(self_step, lambda q: self.self_clear(q, width))]
         if margin > 0:
             checks.append((step, lambda q: self.min_distance(q, width, max_distance=margin + 0.01) >= margin))
         for h, clear in checks:
@@ -253,9 +257,7 @@ class MotionPlanner:
         gripper free to turn up to ``CARRY_TILT_DEG`` from ``X_WG_target``; None if none."""
         q2 = self._solve_ik(X_WG_target, q_seed, q, 0.002, np.deg2rad(CARRY_TILT_DEG), min_distance, width,
                             self_clearance=True)
-        if q2 is None or self.self_distance(q2, width, SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
-            return None
-        return q2
+        return q2 if q2 is not None and self.self_clear(q2, width) else None
 
     def _solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, q_guess: np.ndarray, pos_tol: float,
                   theta_tol: float, min_distance: float | None, width: float,
@@ -409,15 +411,16 @@ class MotionPlanner:
                               width=self.open_width if name in ("grasp", "place") else width)
             if q is None:
                 return Plan(False, f"inverse kinematics found no {name} configuration")
-            if turn and name in TURNABLE and \
-                    self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
+            self_clear = self.self_clear(q, width)
+            if not self_clear and turn and name in TURNABLE:
                 q = self._relieve_wrist(poses[name], seed, q, min_dist, width)
                 if q is None:
                     return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
                                        f"other at the {name} configuration, also turned by {CARRY_TILT_DEG:g} deg")
+                self_clear = True  # _relieve_wrist answers only a clear configuration
             if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
                 return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} configuration")
-            if self.self_distance(q, width, max_distance=SELF_CLEARANCE + 0.01) < SELF_CLEARANCE:
+            if not self_clear:
                 return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
                                    f"other at the {name} configuration", bent_at=name if name in TURNABLE else "")
             if not self.segment_clear(q_prev, q, path_margin, width):
