@@ -330,7 +330,13 @@ class GraspDetector:
     @property
     def zooms(self) -> bool:
         """Whether :meth:`predict` takes a ``centre``: a zoom detector, or one with a refiner."""
-        return self.is_zoom or self.refiner is not None
+        return self.zoom_stage is not None
+
+    @property
+    def zoom_stage(self) -> "GraspDetector | None":
+        """The stage :meth:`predict` runs about a given ``centre``: this detector when it is a
+        zoom model, else its refiner (None: neither)."""
+        return self if self.is_zoom else self.refiner
 
     def predict(self, rgb: np.ndarray, centre: tuple[float, float] | None = None) -> GraspRects:
         """The predicted grasp rectangle of one ``(H, W, 3)`` uint8 RGB image, in its pixels.
@@ -342,7 +348,7 @@ class GraspDetector:
         rgb = check_rgb(rgb, "rgb")
         if centre is None:
             return self.predict_batch([rgb])[0]
-        zoom = self if self.is_zoom else self.refiner
+        zoom = self.zoom_stage
         if zoom is None:
             raise ValueError("predict(centre=...) needs a zoom stage: this detector has no refiner "
                              "(load it with refiner='auto' or a zoom checkpoint, or give no centre)")

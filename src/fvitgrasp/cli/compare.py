@@ -119,8 +119,8 @@ def handle(args: argparse.Namespace) -> int:
     selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
     report = compare_report(selected)
     det = proposers["hybrid"].predictor
-    zoom_only = args.zoom_centre == "object" and getattr(det, "refiner", None) is not None
-    running = det.refiner if zoom_only else det  # the stage the episodes ran (its backend)
+    zoom_only = proposers["hybrid"].settings.zoom_on_object and getattr(det, "zooms", False)
+    running = det.zoom_stage if zoom_only else det  # the stage the episodes ran (its backend)
     report["detector"] = {"name": args.detector, "backend": getattr(running, "backend", None),
                           "dtype": getattr(det, "dtype", None),
                           "refiner": None if getattr(det, "refiner", None) is None else
