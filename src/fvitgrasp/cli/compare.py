@@ -205,6 +205,7 @@ def markdown_table(report: dict) -> str:
         ("grasp candidates evaluated", _cell(g, "n_grasp_candidates", fmt="{:.1f}"),
          _cell(h, "n_grasp_candidates", fmt="{:.1f}"), ""),
         ("fallbacks to the whole bin", str(g.get("n_fallbacks", 0)), str(h.get("n_fallbacks", 0)), ""),
+        ("objects tipped off a wall", str(g.get("n_tips", 0)), str(h.get("n_tips", 0)), ""),
     ]
     lines = ["| per episode (mean) | geometric | hybrid | geometric / hybrid |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]

@@ -449,6 +449,8 @@ def _print_episode(rec: dict) -> None:
     print(f"  {rec['n_points_processed']} depth pixels lifted, {rec['n_cloud_points']} cloud points, "
           f"{rec['n_grasp_candidates']} candidates ({rec['n_feasible_grasps']} feasible)"
           + (f", {rec['n_region_fallbacks']} fallback(s) to the whole bin" if rec.get("n_region_fallbacks") else ""))
+    for tip in rec.get("tips", []):
+        print(f"  {tip['move']}" + ("" if tip["planned"] else f": not planned ({tip['reason']})"))
     print(f"  execution: {rec['sim_time_s']:.2f} s simulated in {rec['t_execution_wall_s']:.2f} s wall; "
           f"episode wall {rec['t_wall_s']:.2f} s")
 

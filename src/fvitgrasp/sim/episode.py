@@ -34,6 +34,7 @@ import numpy as np
 
 from fvitgrasp.atomic import write_bytes_atomic, write_figure_atomic
 from fvitgrasp.sim.scenario import Scenario
+from fvitgrasp.sim.tipping import TipSettings
 
 METHODS = ("geometric", "hybrid")
 
@@ -86,6 +87,8 @@ class EpisodeResult:
     n_ik_solves: int = 0
     grasp_score: float = float("nan")
     n_region_fallbacks: int = 0          # hybrid: detected regions that gave nothing -> whole bin
+    n_tips: int = 0                      # objects tipped away from a wall that blocked every grasp
+    tips: list = field(default_factory=list)  # each tip tried: what it did, whether it planned
     object_extents: dict = field(default_factory=dict)
     proposals: list = field(default_factory=list)
     X_WO_final: list = field(default_factory=list)
@@ -134,6 +137,7 @@ class EpisodeOptions:
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
                                          # may keep rolling slowly on a frictionless-rolling floor)
     max_extra_settle_time: float = 3.0   # s of extra simulation to let it come to rest
+    tip: TipSettings | None = field(default_factory=TipSettings)  # None: never tip an object off a wall
 
 
 class EpisodeTools:
@@ -297,11 +301,42 @@ class _Episode:
         t0 = time.perf_counter()
         self.station.iiwa_source.UpdateTrajectory(plan.q_traj)
         self.station.wsg_source.UpdateTrajectory(plan.wsg_traj)
-        if self.opts.pictures:
+        if self.opts.pictures and "lift" in plan.times:
             self.sim.AdvanceTo(plan.times["lift"])
             self.picture("during")
         self.sim.AdvanceTo(plan.t_end + self.scenario.timings.final_settle_time)
         self.rec.t_execution_wall_s += time.perf_counter() - t0
+
+    def clock_first_plan(self, t_start: float) -> None:
+        """Stop the paper's clock (start to the first completed plan, or to the decision that
+        there is none) unless it has stopped already."""
+        if not self.rec.t_start_to_plan_s:
+            self.rec.t_start_to_plan_s = time.perf_counter() - t_start
+
+    def tip(self, points, source: str, t_start: float) -> bool:
+        """Tip the object away from a bin wall that leaves no room for a finger beside it
+        (:mod:`fvitgrasp.sim.tipping`), then wait for it to settle; False (nothing moved) when
+        no wall blocks it, this episode's tips are used up, or the move does not plan."""
+        from fvitgrasp.sim.tipping import tip_move
+
+        s, rec = self.opts.tip, self.rec
+        if s is None or rec.n_tips >= len(s.press_depths):
+            return False
+        move = tip_move(points, self.scenario.bin(source), s, press=s.press_depths[rec.n_tips])
+        if move is None:
+            return False
+        t0 = time.perf_counter()
+        q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
+        plan = self.tools.planner.plan_through(move.poses, q_now, self.ctx.get_time())
+        rec.t_planning_s += time.perf_counter() - t0
+        rec.n_ik_solves += plan.n_ik_solves
+        self.clock_first_plan(t_start)
+        rec.tips.append({"move": move.describe(), "planned": plan.success, "reason": plan.reason})
+        if not plan.success:
+            return False
+        rec.n_tips += 1
+        self.execute(plan)
+        return True
 
     def return_home(self, previous_plan) -> None:
         """After a failed pick: back home (via above the target bin), gripper open."""
@@ -397,7 +432,9 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     rec.source_bin, rec.target_bin = source, target
     previous_plan = None
     widen = None  # set after a pick: how a re-pick searches wider (None: ask the proposer again)
-    for attempt in range(1, opts.max_pick_attempts + 1):
+    attempt = 0
+    while attempt < opts.max_pick_attempts:
+        attempt += 1
         rec.n_attempts = attempt
         if len(points) < opts.min_object_points:
             where = "either bin" if attempt == 1 else source
@@ -408,9 +445,8 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         if not verdict.graspable:
             # only the scene as dropped counts as ungraspable: an object a failed pick knocked
             # into such a pose is that pick's failure, not the scene's
-            rec.ungraspable = attempt == 1
-            if attempt == 1:
-                rec.t_start_to_plan_s = time.perf_counter() - t_start
+            rec.ungraspable = attempt == 1 and not rec.n_tips
+            ep.clock_first_plan(t_start)
             return ep.finish(_attempt_reason(attempt, verdict.reason), t_episode)
 
         if widen is not None:
@@ -422,8 +458,11 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
             proposal = ep.propose(proposer, view, rng)
         region_widen = proposal.widen
         if not proposal.found.feasible.any():
-            if attempt == 1:
-                rec.t_start_to_plan_s = time.perf_counter() - t_start
+            if ep.tip(points, source, t_start):  # a wall left no room for a finger: look again
+                view, points = ep.look(source)
+                attempt -= 1  # a tip is not a pick
+                continue
+            ep.clock_first_plan(t_start)
             return ep.finish(_attempt_reason(attempt, proposal.found.reason), t_episode)
 
         plan, reasons = ep.plan_timed(proposal, source, target)
@@ -433,8 +472,11 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
             if proposal.found.feasible.any():
                 plan, more = ep.plan_timed(proposal, source, target)
                 reasons += more
-        if attempt == 1:
-            rec.t_start_to_plan_s = time.perf_counter() - t_start
+        if plan is None and ep.tip(points, source, t_start):
+            view, points = ep.look(source)
+            attempt -= 1
+            continue
+        ep.clock_first_plan(t_start)
         if plan is None:
             common = max(set(reasons), key=reasons.count) if reasons else proposal.found.reason
             return ep.finish(_attempt_reason(
@@ -673,6 +715,7 @@ def summarize(records: list[dict]) -> dict:
     summary["counts"] = {key: _stats([r[key] for r in records]) for key in COUNT_KEYS
                          if records and all(r.get(key) is not None for r in records)}
     summary["n_fallbacks"] = int(sum(r.get("n_region_fallbacks", 0) for r in records))
+    summary["n_tips"] = int(sum(r.get("n_tips", 0) for r in records))
     failures: dict = {}
     for r in records:
         if not r["success"]:

@@ -58,6 +58,9 @@ SELF_CLEARANCE = 0.002
 # while the object still touches the bin pried a cracker box (seed 4407) out of the pads.
 CARRY_TILT_DEG = 20.0
 TURNABLE = ("lift", "preplace", "retreat")
+# m the robot keeps from the bins along a move through given poses (:meth:`MotionPlanner.plan_through`,
+# e.g. a tip: the closed fingertips sweep low, near the floor and a wall)
+PATH_MIN_DISTANCE = 0.003
 
 
 @dataclass
@@ -355,6 +358,65 @@ class MotionPlanner:
             last_reason = plan.reason
             bent_at = bent_at or plan.bent_at
         return Plan(False, last_reason, n_ik_solves=self.n_ik - n_ik0, bent_at=bent_at)
+
+    def plan_through(self, poses: list, q_start: np.ndarray, t_start: float, *, width: float = 0.0,
+                     min_distance: float = PATH_MIN_DISTANCE, step_time: float = 0.4) -> Plan:
+        """A move with the fingers held at ``width`` through the gripper poses ``poses`` in
+        order (e.g. :class:`fvitgrasp.sim.tipping.TipMove`'s), then home, the gripper opening
+        again on the way home.
+
+        Each pose is solved by IK seeded with the one before (so consecutive poses a few
+        centimetres apart give a short joint-space step, close to the straight line between
+        them), keeping ``min_distance`` from the bins; every configuration keeps
+        ``ARM_CLEARANCE`` (arm vs. bins) and ``SELF_CLEARANCE``, every segment keeps
+        ``min_distance`` from the bins and the arm off itself. The object is not in the
+        planner's scene: the poses are meant to touch it. Keyframes are named ``"p0"``, ...
+        and ``"home"``; the segments to the first pose, down to the second, to the last and
+        home take at least ``min_segment_time``, the others ``step_time``."""
+        from pydrake.trajectories import PiecewisePolynomial
+
+        tm = self.scenario.timings
+        n_ik0 = self.n_ik
+        home = np.asarray(self.scenario.iiwa_home, dtype=float)
+        q_prev = np.asarray(q_start, dtype=float)
+        keyframes = {}
+        for i, X in enumerate(poses):
+            name = f"p{i}"
+            q = self.solve_ik(X, q_prev, min_distance=min_distance, width=width)
+            if q is None:
+                return Plan(False, f"inverse kinematics found no configuration for pose {i} of {len(poses)}",
+                            n_ik_solves=self.n_ik - n_ik0)
+            if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
+                return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at pose {i}",
+                            n_ik_solves=self.n_ik - n_ik0)
+            if not self.self_clear(q, width):
+                return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each other "
+                                   f"at pose {i}", n_ik_solves=self.n_ik - n_ik0)
+            if not self.segment_clear(q_prev, q, min_distance, width):
+                return Plan(False, f"the joint-space path to pose {i} collides with the bins or the arm itself",
+                            n_ik_solves=self.n_ik - n_ik0)
+            keyframes[name] = q
+            q_prev = q
+        if not self.segment_clear(q_prev, home, min_distance, width):
+            return Plan(False, "the joint-space path home collides with the bins or the arm itself",
+                        n_ik_solves=self.n_ik - n_ik0)
+        keyframes["home"] = home
+        names = list(keyframes)
+        qs = [np.asarray(q_start, dtype=float)] + [keyframes[n] for n in names]
+        times = [t_start]
+        for k, (qa, qb) in enumerate(zip(qs[:-1], qs[1:])):
+            long_move = k in (0, 1, len(qs) - 3, len(qs) - 2)  # to the first pose, down from it, the lift, home
+            times.append(times[-1] + self.segment_time(qa, qb, tm.min_segment_time if long_move else step_time))
+        Q = np.column_stack(qs)
+        q_traj = PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q))
+        ow = self.open_width
+        t_closed = min(t_start + tm.close_time, times[1])
+        t_end = times[-1]
+        wsg_t = [t_start, t_closed, times[-2], max(times[-2] + tm.open_time, t_end) + 1e-3]
+        wsg_traj = PiecewisePolynomial.FirstOrderHold(np.array(wsg_t), np.array([[ow, width, width, ow]]))
+        arrival = dict(zip(names, times[1:]))
+        return Plan(True, "", q_traj, wsg_traj, keyframes, dict(zip(names[:-1], poses)), arrival,
+                    t_end=t_end, n_ik_solves=self.n_ik - n_ik0)
 
     def joint_path(self, qs: list, t_start: float):
         """(trajectory, t_end): straight joint-space segments through the configurations

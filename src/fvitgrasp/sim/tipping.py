@@ -1,0 +1,161 @@
+"""Tipping an object away from the bin wall it lies against, so that a grasp fits beside it.
+
+A drop over the whole bin floor often leaves the object against a wall, its long side along
+it. A two-finger grasp across its narrow side then needs one finger between the object and
+the wall (a WSG finger is 12 mm thick, and the search keeps 6 mm from the bins): every
+candidate collides with the bin, for either method. A person would tip the object over,
+away from the wall; so does the episode (:func:`fvitgrasp.sim.episode.run_episode`) when
+the search finds nothing feasible and such a wall is the reason.
+
+The move, from the look's sparse points of the object (no model of it):
+
+- the *blocking wall* is the bin's inner wall nearest the object (within
+  ``TipSettings.max_wall_gap``) among those facing the footprint's narrow side (any wall
+  for a round footprint);
+- the *pivot* is the object's bottom edge on the room side (the far side from that wall),
+  along the wall, on the floor;
+- the closed fingertips come down on the object's top a little inside that edge
+  (``inset``), pressed ``press`` below the surface the camera saw there, and sweep along
+  a circle about the pivot, staying vertical, through ``sweep_deg``: friction at the
+  fingertips rolls the object over the pivot, away from the wall; then they rise.
+
+A tall object (a bottle or a can standing, a box on its edge) topples past its balance
+point well within the sweep and lands several centimetres from the wall. A box lying flat
+(lower than it is wide) needs more than the fingertips' friction gives and mostly stays: the
+episode then ends as it would have without the move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fvitgrasp.sim.scenario import BinSpec
+
+__all__ = ["TipSettings", "TipMove", "blocking_wall", "tip_move"]
+
+
+@dataclass(frozen=True)
+class TipSettings:
+    """``max_wall_gap`` (m): an object farther than this from every wall is not blocked by
+    one (a finger plus the search's clearance fits: 12 + 6 mm, and some for the arm's
+    tracking); ``inset`` (m): the fingertips' centre lands this far inside the room-side top
+    edge; ``press_depths`` (m): how far below the seen surface the fingertips are commanded,
+    one per tip tried in an episode (the camera sees the visual mesh, a few mm above the
+    collision shape the fingers touch; a second tip presses harder); ``sweep_deg``: the
+    angle swept about the pivot in ``n_steps`` straight steps; ``approach_height`` /
+    ``lift_height`` (m): above the touch point before and after."""
+
+    max_wall_gap: float = 0.025
+    inset: float = 0.015
+    press_depths: tuple = (0.010, 0.015)
+    sweep_deg: float = 75.0
+    n_steps: int = 6
+    approach_height: float = 0.08
+    lift_height: float = 0.10
+
+    def __post_init__(self) -> None:
+        if not self.press_depths:
+            raise ValueError("TipSettings.press_depths must name at least one depth")
+        if not 0 < self.sweep_deg < 90:
+            raise ValueError(f"TipSettings.sweep_deg must be in (0, 90), found {self.sweep_deg}")
+        if self.n_steps < 1:
+            raise ValueError(f"TipSettings.n_steps must be >= 1, found {self.n_steps}")
+
+
+@dataclass
+class TipMove:
+    """One tip: the wall it tips away from, and the gripper poses X_WG of the move (fingers
+    closed): above the touch point, just above it, the sweep (first: the press), the lift."""
+
+    wall: str                 # e.g. "bin1's +x wall"
+    gap: float                # m between the object and that wall, as seen
+    direction_W: np.ndarray   # (3,) horizontal, away from the wall
+    pivot_W: np.ndarray       # (3,) middle of the room-side bottom edge, on the floor
+    height: float             # m, the seen top above the floor at the touch point
+    press: float              # m below that top the fingertips are commanded
+    poses: list               # X_WG (4, 4) in order
+
+    def describe(self) -> str:
+        return (f"tipped away from {self.wall} ({self.gap * 1e3:.0f} mm from it; pressed {self.press * 1e3:.0f} mm "
+                f"into its {self.height * 1e3:.0f} mm high top)")
+
+
+def _walls(points_W: np.ndarray, spec: BinSpec) -> list[tuple[float, np.ndarray, str]]:
+    """(gap, inward normal in world, name) for each of the bin's four inner walls."""
+    X_WB = spec.X_WB()
+    p_B = (np.asarray(points_W, dtype=float) - X_WB[:3, 3]) @ X_WB[:3, :3]
+    hx, hy = spec.inner_size[0] / 2, spec.inner_size[1] / 2
+    R = X_WB[:3, :3]
+    return [(float(p_B[:, 0].min() + hx), R[:, 0], f"{spec.name}'s -x wall"),
+            (float(hx - p_B[:, 0].max()), -R[:, 0], f"{spec.name}'s +x wall"),
+            (float(p_B[:, 1].min() + hy), R[:, 1], f"{spec.name}'s -y wall"),
+            (float(hy - p_B[:, 1].max()), -R[:, 1], f"{spec.name}'s +y wall")]
+
+
+def blocking_wall(points_W: np.ndarray, spec: BinSpec, max_gap: float = TipSettings.max_wall_gap):
+    """The wall that leaves no room for a finger beside the object's narrow side:
+    ``(gap, direction_W away from it, name)``, or None when every wall facing that side is
+    farther than ``max_gap``. A round footprint (a standing can) has no narrow side, so any
+    wall counts."""
+    from fvitgrasp.sim.grasping import narrow_axis
+
+    pts = np.asarray(points_W, dtype=float)
+    if len(pts) < 3:
+        return None
+    axis = narrow_axis(pts)
+    walls = [w for w in _walls(pts, spec) if axis is None or abs(float(w[1] @ axis)) > np.cos(np.radians(45))]
+    walls = [w for w in walls if w[0] < max_gap]
+    return min(walls, key=lambda w: w[0]) if walls else None
+
+
+def _X_WG_at(tip_centre_W: np.ndarray, along_wall_W: np.ndarray, finger_tip_y: float) -> np.ndarray:
+    """The gripper pointing straight down (approach +y_G = -z_W), closing axis along the
+    wall, with the middle of its fingertips at ``tip_centre_W``."""
+    y = np.array([0.0, 0.0, -1.0])
+    R = np.column_stack([along_wall_W, y, np.cross(along_wall_W, y)])
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = tip_centre_W - finger_tip_y * y
+    return X
+
+
+def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None = None,
+             press: float | None = None, gripper=None) -> TipMove | None:
+    """The tip away from :func:`blocking_wall`, or None when no wall blocks the object or
+    the camera saw no top at the touch point. ``press`` defaults to the first of
+    ``settings.press_depths``."""
+    from fvitgrasp.geometry.gripper import WSG_50
+
+    s = settings or TipSettings()
+    gripper = gripper or WSG_50
+    press = s.press_depths[0] if press is None else float(press)
+    pts = np.asarray(points_W, dtype=float)
+    wall = blocking_wall(pts, spec, s.max_wall_gap)
+    if wall is None:
+        return None
+    gap, d, name = wall
+    d = np.array([d[0], d[1], 0.0]) / np.hypot(d[0], d[1])
+    t = np.cross([0.0, 0.0, 1.0], d)
+    floor_z = float(spec.X_WB()[2, 3] + spec.floor_height)
+    edge = float((pts @ d).max())
+    under = pts[np.abs(pts @ d - (edge - s.inset)) < 0.006]
+    if len(under) == 0:
+        return None
+    height = float(under[:, 2].max()) - floor_z
+    along = pts @ t
+    pivot = edge * d + 0.5 * (along.min() + along.max()) * t
+    pivot[2] = floor_z
+    up = np.array([0.0, 0.0, 1.0])
+    r_d, r_z = -s.inset, height - press  # the fingertips' centre about the pivot: (along d, up)
+
+    def at(rd: float, rz: float) -> np.ndarray:
+        return _X_WG_at(pivot + rd * d + rz * up, t, gripper.finger_tip_y)
+
+    poses = [at(r_d, r_z + s.approach_height), at(r_d, r_z + 0.01 + press)]
+    for th in np.radians(np.linspace(0.0, s.sweep_deg, s.n_steps + 1)):
+        rd, rz = r_d * np.cos(th) + r_z * np.sin(th), -r_d * np.sin(th) + r_z * np.cos(th)
+        poses.append(at(rd, rz))
+    poses.append(at(rd, rz + s.lift_height))
+    return TipMove(name, gap, d, pivot, height, press, poses)
