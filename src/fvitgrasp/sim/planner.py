@@ -412,7 +412,7 @@ class MotionPlanner:
         ow = self.open_width
         t_closed = min(t_start + tm.close_time, times[1])
         t_end = times[-1]
-        wsg_t = [t_start, t_closed, times[-2], max(times[-2] + tm.open_time, t_end) + 1e-3]
+        wsg_t = [t_start, t_closed, times[-2], min(times[-2] + tm.open_time, t_end)]  # open on the way home
         wsg_traj = PiecewisePolynomial.FirstOrderHold(np.array(wsg_t), np.array([[ow, width, width, ow]]))
         arrival = dict(zip(names, times[1:]))
         return Plan(True, "", q_traj, wsg_traj, keyframes, dict(zip(names[:-1], poses)), arrival,
