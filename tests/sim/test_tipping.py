@@ -34,6 +34,7 @@ def test_a_box_along_a_wall_is_blocked_by_it_and_tipped_away_from_it():
     move = tip_move(pts, BIN, s)
     assert move.wall == name and move.press == s.press_depths[0]
     assert move.height == pytest.approx(0.09, abs=1e-6)
+    assert move.along_wall == pytest.approx(0.18, abs=1e-6)  # longer than anything closes on along it
     np.testing.assert_allclose(move.pivot_W, [0.715, 0.0, FLOOR_Z], atol=1e-9)  # room-side bottom edge
     from fvitgrasp.geometry.gripper import WSG_50
 

@@ -313,17 +313,21 @@ class _Episode:
         if not self.rec.t_start_to_plan_s:
             self.rec.t_start_to_plan_s = time.perf_counter() - t_start
 
-    def tip(self, points, source: str, t_start: float) -> bool:
+    def tip(self, points, source: str, t_start: float, before_repick: bool = False) -> bool:
         """Tip the object away from a bin wall that leaves no room for a finger beside it
         (:mod:`fvitgrasp.sim.tipping`), then wait for it to settle; False (nothing moved) when
-        no wall blocks it, this episode's tips are used up, or the move does not plan."""
+        no wall blocks it, this episode's tips are used up, or the move does not plan.
+        ``before_repick``: only an object also too long to be closed on along the wall
+        (``TipSettings.repick_along_wall``): a grasp on it already failed to hold, and the
+        ones the search finds beside such a wall pinch edges. The scene is a new one after a
+        tip: the grasps that failed before are forgotten."""
         from fvitgrasp.sim.tipping import tip_move
 
         s, rec = self.opts.tip, self.rec
         if s is None or rec.n_tips >= len(s.press_depths):
             return False
         move = tip_move(points, self.scenario.bin(source), s, press=s.press_depths[rec.n_tips])
-        if move is None:
+        if move is None or (before_repick and move.along_wall <= s.repick_along_wall):
             return False
         t0 = time.perf_counter()
         q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
@@ -335,6 +339,7 @@ class _Episode:
         if not plan.success:
             return False
         rec.n_tips += 1
+        self.failed_X_WG.clear()
         self.execute(plan)
         return True
 
@@ -458,8 +463,9 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
             proposal = ep.propose(proposer, view, rng)
         region_widen = proposal.widen
         if not proposal.found.feasible.any():
-            if ep.tip(points, source, t_start):  # a wall left no room for a finger: look again
+            if ep.tip(points, source, t_start):  # a wall left no room for a finger: a new scene
                 view, points = ep.look(source)
+                widen = None
                 attempt -= 1  # a tip is not a pick
                 continue
             ep.clock_first_plan(t_start)
@@ -474,6 +480,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
                 reasons += more
         if plan is None and ep.tip(points, source, t_start):
             view, points = ep.look(source)
+            widen = None
             attempt -= 1
             continue
         ep.clock_first_plan(t_start)
@@ -496,6 +503,9 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         if attempt < opts.max_pick_attempts:
             ep.return_home(previous_plan)
             view, points = ep.look(source)
+            if ep.tip(points, source, t_start, before_repick=True):
+                view, points = ep.look(source)
+                widen = None
     ep.picture("after")
     return ep.finish("", t_episode)
 

@@ -58,6 +58,7 @@ SELF_CLEARANCE = 0.002
 # while the object still touches the bin pried a cracker box (seed 4407) out of the pads.
 CARRY_TILT_DEG = 20.0
 TURNABLE = ("lift", "preplace", "retreat")
+CARRIED = ("lift", "preplace", "place")  # the segments that end there move the object held
 # m the robot keeps from the bins along a move through given poses (:meth:`MotionPlanner.plan_through`,
 # e.g. a tip: the closed fingertips sweep low, near the floor and a wall)
 PATH_MIN_DISTANCE = 0.003
@@ -311,10 +312,12 @@ class MotionPlanner:
             X[:2, 3] += X_WB2[:2, 3] - c[:2]
         return X
 
-    def segment_time(self, qa: np.ndarray, qb: np.ndarray, min_time: float) -> float:
+    def segment_time(self, qa: np.ndarray, qb: np.ndarray, min_time: float, carrying: bool = False) -> float:
         """Duration of a cubic segment qa -> qb whose peak speed (1.5 x mean) stays within a
-        fraction of each joint's velocity limit."""
-        frac = self.scenario.timings.max_joint_speed_fraction
+        fraction of each joint's velocity limit (``timings.carry_speed_fraction`` while
+        ``carrying`` the object, else ``max_joint_speed_fraction``)."""
+        tm = self.scenario.timings
+        frac = tm.carry_speed_fraction if carrying else tm.max_joint_speed_fraction
         return float(max(min_time, np.max(1.5 * np.abs(qb - qa) / (frac * self.v_max))))
 
     def plan_pick_and_place(self, X_WG_grasp: np.ndarray, q_start: np.ndarray, t_start: float,
@@ -497,7 +500,8 @@ class MotionPlanner:
         t = t_start
         for name, *_ in spec:
             slow = name in ("grasp", "place")
-            t += self.segment_time(qs[-1], keyframes[name], tm.min_segment_time * (1.6 if slow else 1.0))
+            t += self.segment_time(qs[-1], keyframes[name], tm.min_segment_time * (1.6 if slow else 1.0),
+                                   carrying=name in CARRIED)
             times.append(t)
             qs.append(keyframes[name])
             arrival[name] = t

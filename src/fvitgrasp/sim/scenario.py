@@ -201,6 +201,10 @@ class Timings:
     lift_height: float = 0.25
     place_clearance: float = 0.03
     max_joint_speed_fraction: float = 0.5
+    # while the object is held (to the lift, across, down to the place): the peak of a swing
+    # across at 0.5 turned a mustard bottle held 2 cm off its middle out of the pads (drop
+    # seed 5100, both methods); simulated time only, the measured clock is not affected
+    carry_speed_fraction: float = 0.3
     min_segment_time: float = 0.6
     final_settle_time: float = 1.0
 
@@ -209,9 +213,9 @@ class Timings:
             value = getattr(self, f.name)
             if not (np.isfinite(value) and value >= 0):
                 raise ScenarioError(f"timings.{f.name} must be a finite number >= 0, found {value}")
-        if not 0 < self.max_joint_speed_fraction <= 1:
-            raise ScenarioError(f"timings.max_joint_speed_fraction must be in (0, 1], "
-                                f"found {self.max_joint_speed_fraction}")
+        for name in ("max_joint_speed_fraction", "carry_speed_fraction"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ScenarioError(f"timings.{name} must be in (0, 1], found {getattr(self, name)}")
 
 
 @dataclass

@@ -5,7 +5,10 @@ it. A two-finger grasp across its narrow side then needs one finger between the 
 the wall (a WSG finger is 12 mm thick, and the search keeps 6 mm from the bins): every
 candidate collides with the bin, for either method. A person would tip the object over,
 away from the wall; so does the episode (:func:`fvitgrasp.sim.episode.run_episode`) when
-the search finds nothing feasible and such a wall is the reason.
+the search (or the planner) finds nothing and such a wall is the reason, and before a
+re-pick of an object that such a wall blocks and that is too long to close on along the
+wall (``TipSettings.repick_along_wall``): the grasps found beside it pinch edges, and one
+already failed.
 
 The move, from the look's sparse points of the object (no model of it):
 
@@ -45,7 +48,11 @@ class TipSettings:
     one per tip tried in an episode (the camera sees the visual mesh, a few mm above the
     collision shape the fingers touch; a second tip presses harder); ``sweep_deg``: the
     angle swept about the pivot in ``n_steps`` straight steps; ``approach_height`` /
-    ``lift_height`` (m): above the touch point before and after."""
+    ``lift_height`` (m): above the touch point before and after. ``repick_along_wall`` (m):
+    after a pick that did not hold, a blocked object longer than this along the wall is
+    tipped before the next pick (the pads' gap less 10 mm: nothing closes on it along the
+    wall either, so the grasps found beside the wall pinch edges); a shorter one is picked
+    again as it lies."""
 
     max_wall_gap: float = 0.025
     inset: float = 0.015
@@ -54,6 +61,7 @@ class TipSettings:
     n_steps: int = 6
     approach_height: float = 0.08
     lift_height: float = 0.10
+    repick_along_wall: float = 0.105
 
     def __post_init__(self) -> None:
         if not self.press_depths:
@@ -74,6 +82,7 @@ class TipMove:
     direction_W: np.ndarray   # (3,) horizontal, away from the wall
     pivot_W: np.ndarray       # (3,) middle of the room-side bottom edge, on the floor
     height: float             # m, the seen top above the floor at the touch point
+    along_wall: float         # m, the object's seen extent along the wall
     press: float              # m below that top the fingertips are commanded
     poses: list               # X_WG (4, 4) in order
 
@@ -158,4 +167,4 @@ def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None =
         rd, rz = r_d * np.cos(th) + r_z * np.sin(th), -r_d * np.sin(th) + r_z * np.cos(th)
         poses.append(at(rd, rz))
     poses.append(at(rd, rz + s.lift_height))
-    return TipMove(name, gap, d, pivot, height, press, poses)
+    return TipMove(name, gap, d, pivot, height, float(along.max() - along.min()), press, poses)
