@@ -151,3 +151,38 @@ def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models):
     assert rec.object_extents["height_m"] > 0.2  # standing on end, as dropped
     assert rec.success and rec.n_attempts == 1, rec.reason
     assert rec.n_region_fallbacks == 0
+
+
+@pytest.mark.parametrize("narrow", [False, True])
+def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models, monkeypatch, narrow):
+    """The hybrid region's candidates lie close together: when the first few fail to plan
+    (no arm pose beside a wall), the rest failed alike, each slowly. A proposal with a wider
+    search to fall back on has its first ``max_narrow_plan_attempts`` tried, others
+    ``max_plan_attempts``."""
+    from fvitgrasp.geometry.antipodal import AntipodalGrasps
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeResult, EpisodeTools, _Episode
+    from fvitgrasp.sim.grasping import GraspSearchResult
+    from fvitgrasp.sim.planner import Plan
+    from fvitgrasp.sim.proposers import Proposal
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario("004_sugar_box", 0)
+    opts = EpisodeOptions()
+    ep = _Episode(scenario, EpisodeTools(scenario), opts, EpisodeResult("004_sugar_box", 0, "hybrid", False, ""))
+    tried = []
+    monkeypatch.setattr(ep.tools.planner, "plan_pick_and_place",
+                        lambda X, *a, **k: tried.append(X) or Plan(False, "stub: no plan"))
+    K = 12
+    X = np.tile(np.eye(4), (K, 1, 1))
+    X[:, 0, 3] = 0.5 + 0.001 * np.arange(K)
+    X[:, 2, 3] = 0.1
+    grasps = AntipodalGrasps(X_WG=X, **{f: np.zeros(K) for f in ("score", "antipodality", "top_down",
+                                                                  "offcentre", "width", "n_contact",
+                                                                  "seed_index", "roll", "depth")},
+                             top_face=np.zeros(K, bool))
+    found = GraspSearchResult(grasps, np.ones(K, bool), np.full(K, 0.01))
+    proposal = Proposal(found, np.zeros((5, 3)), np.zeros((5, 3)), widen=(lambda *a, **k: None) if narrow else None)
+    plan, reasons = ep.plan(proposal, "bin1", "bin2")
+    assert plan is None and reasons == ["stub: no plan"] * len(tried)
+    assert len(tried) == (opts.max_narrow_plan_attempts if narrow else opts.max_plan_attempts)
+    assert opts.max_narrow_plan_attempts == 3 < opts.max_plan_attempts

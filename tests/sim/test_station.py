@@ -152,6 +152,32 @@ def test_ik_keeps_the_distance_bound_when_the_unconstrained_answer_is_too_close(
     assert planner.solve_ik(clear, home, min_distance=0.01) is not None and planner.n_ik - n0 == 1
 
 
+def test_a_distance_bounded_ik_stops_after_a_hundred_major_iterations(drake_models, scenario, monkeypatch):
+    """A constrained IK that fails ran on for up to 0.2 s (SNOPT's default 1000 major
+    iterations) where one that succeeds converges in a few: the distance-bounded solves stop at
+    IK_MAJOR_ITERATIONS, the cheap unconstrained ones keep SNOPT's defaults."""
+    import pydrake.solvers as solvers
+
+    from fvitgrasp.sim.planner import IK_MAJOR_ITERATIONS, MotionPlanner
+
+    planner = MotionPlanner(scenario)
+    home = np.array(scenario.iiwa_home)
+    straddle = np.eye(4)
+    straddle[:3, :3] = np.column_stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]])
+    straddle[:3, 3] = scenario.bin("bin1").X_WB()[:3, 3] + [0.2025, 0, 0.25]  # astride the +x wall
+    seen = []
+    real_solve = solvers.Solve
+
+    def spy(prog, *args, solver_options=None, **kwargs):
+        seen.append(None if solver_options is None else solver_options.options.get("SNOPT", {}))
+        return real_solve(prog, *args, solver_options=solver_options, **kwargs)
+
+    monkeypatch.setattr(solvers, "Solve", spy)
+    planner.solve_ik(straddle, home, min_distance=0.01)
+    assert seen[0] is None  # the cheap solve first, untouched
+    assert seen[1:] == [{"Major iterations limit": IK_MAJOR_ITERATIONS}] and IK_MAJOR_ITERATIONS == 100
+
+
 def test_no_keyframe_leaves_the_arm_on_a_bin_rim(drake_models, scenario, monkeypatch):
     """A grasp beside the wall (gelatin box, seed 2003): the IK's 0.5 mm bound at the grasp,
     meant for the fingers reaching down beside the object, also let the wrist stop 0.5 mm
@@ -259,3 +285,33 @@ def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_i
         limit = CARRY_TILT_DEG if name in TURNABLE else 2.0
         assert turned[name] <= limit + 0.1, (name, turned[name])
     assert turned["lift"] > 2.5  # it did turn
+
+
+def test_the_object_is_carried_slower_than_the_empty_arm_moves(drake_models):
+    """A swing across at half the joint speed limits turned a mustard bottle held 2 cm off its
+    middle out of the pads (drop seed 5100, both methods). The segments that move the object
+    held (to the lift, across, down to the place) keep to ``carry_speed_fraction``; the empty
+    arm's to ``max_joint_speed_fraction``."""
+    import dataclasses
+
+    from fvitgrasp.sim.planner import MotionPlanner
+    from fvitgrasp.sim.scenario import Scenario
+
+    X = np.eye(4)
+    X[:3, :3] = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # straight down
+    X[:3, 3] = [0.58, 0.0, 0.20]
+    durations = {}
+    for carry in (0.3, 0.5):
+        scenario = Scenario("004_sugar_box", 0)
+        scenario = dataclasses.replace(scenario, timings=dataclasses.replace(scenario.timings,
+                                                                             carry_speed_fraction=carry))
+        planner = MotionPlanner(scenario)
+        names = [b.name for b in scenario.bins]
+        plan = planner.plan_pick_and_place(X, np.array(scenario.iiwa_home), 0.0, names[0], names[1], 0.40)
+        assert plan.success, plan.reason
+        t = plan.times
+        durations[carry] = (t["preplace"] - t["lift"], t["pregrasp"])
+    across_slow, to_pregrasp_slow = durations[0.3]
+    across_fast, to_pregrasp_fast = durations[0.5]
+    assert across_slow == pytest.approx(across_fast * 0.5 / 0.3, rel=0.02)  # peak speed bound by the fraction
+    assert to_pregrasp_slow == pytest.approx(to_pregrasp_fast)  # the empty arm is as fast as before

@@ -135,3 +135,32 @@ def test_a_bottle_against_a_wall_is_tipped_off_it_and_picked(drake_models):
     assert rec.n_tips == 1 and rec.tips[0]["planned"] and "-x wall" in rec.tips[0]["move"]
     assert rec.n_attempts == 1 and not rec.ungraspable
     assert 0 < rec.t_start_to_plan_s < rec.t_wall_s
+
+
+@pytest.mark.sim
+def test_a_re_pick_tips_first_only_an_object_too_long_to_close_on_along_its_wall(drake_models, monkeypatch):
+    """After a pick that did not hold, a blocked object is tipped before the next pick only
+    when it is longer along the wall than ``repick_along_wall``; a shorter one is closed on
+    along the wall as it lies. With nothing feasible at all, any blocked object is tipped."""
+    import dataclasses
+
+    import fvitgrasp.sim.tipping as tipping
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeResult, EpisodeTools, _Episode
+    from fvitgrasp.sim.planner import Plan
+
+    scenario = Scenario("004_sugar_box", 0)
+    ep = _Episode(scenario, EpisodeTools(scenario), EpisodeOptions(), EpisodeResult("004_sugar_box", 0, "geometric",
+                                                                                     False, ""))
+    planned = []
+    monkeypatch.setattr(ep.tools.planner, "plan_through",
+                        lambda *a, **k: planned.append(a) or Plan(False, "not planned here"))
+    move = tip_move(_box_points((0.715, 0.765), (-0.09, 0.09), 0.09), BIN)
+    limit = TipSettings().repick_along_wall
+    for along, before_repick, plans in ((limit - 0.01, True, False), (limit + 0.01, True, True),
+                                        (limit - 0.01, False, True)):
+        this = dataclasses.replace(move, along_wall=along)
+        monkeypatch.setattr(tipping, "tip_move", lambda *a, _m=this, **k: _m)
+        n = len(planned)
+        assert ep.tip(np.zeros((40, 3)), "bin1", 0.0, before_repick=before_repick) is False  # the stub never plans
+        assert (len(planned) > n) == plans, (along, before_repick)
+    assert [t["planned"] for t in ep.rec.tips] == [False, False] and ep.rec.n_tips == 0

@@ -132,6 +132,10 @@ class EpisodeOptions:
     warmup_time: float = 0.2
     warm_renderer: bool = True
     max_plan_attempts: int = 8           # grasp candidates tried by the planner per pick
+    max_narrow_plan_attempts: int = 3    # ... of a proposal with a wider one to fall back on (the
+                                         # hybrid's region): its candidates lie close together, and
+                                         # when the first fail to plan (no arm pose beside a wall) the
+                                         # rest fail alike, slowly (a failing constrained IK: up to 0.35 s)
     max_pick_attempts: int = 3           # picks tried while the object is still in the source bin
     min_object_points: int = 30          # of the look's sparse points (every 2nd pixel)
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
@@ -278,7 +282,8 @@ class _Episode:
         order = [r for r in found.order if not repeats_a_failure(found.grasps.X_WG[r], self.failed_X_WG)] \
             or list(found.order)
         bent = []
-        for turn, ranks in ((False, order[: self.opts.max_plan_attempts]), (True, bent)):
+        tries = self.opts.max_plan_attempts if proposal.widen is None else self.opts.max_narrow_plan_attempts
+        for turn, ranks in ((False, order[:tries]), (True, bent)):
             for rank in ranks:
                 X_WG = found.grasps.X_WG[rank]
                 # how far the object reaches below G: from the whole object the look saw, not the
@@ -297,13 +302,16 @@ class _Episode:
                     bent.append(rank)
         return None, reasons
 
-    def execute(self, plan) -> None:
+    def execute(self, plan, picture: tuple[str, str] = ("during", "lift")) -> None:
+        """Follow ``plan`` to its end and let things settle; with pictures on, the picture
+        camera's frame ``picture[0]`` is taken on arrival at keyframe ``picture[1]``."""
         t0 = time.perf_counter()
         self.station.iiwa_source.UpdateTrajectory(plan.q_traj)
         self.station.wsg_source.UpdateTrajectory(plan.wsg_traj)
-        if self.opts.pictures and "lift" in plan.times:
-            self.sim.AdvanceTo(plan.times["lift"])
-            self.picture("during")
+        key, keyframe = picture
+        if self.opts.pictures and keyframe in plan.times:
+            self.sim.AdvanceTo(plan.times[keyframe])
+            self.picture(key)
         self.sim.AdvanceTo(plan.t_end + self.scenario.timings.final_settle_time)
         self.rec.t_execution_wall_s += time.perf_counter() - t0
 
@@ -340,7 +348,7 @@ class _Episode:
             return False
         rec.n_tips += 1
         self.failed_X_WG.clear()
-        self.execute(plan)
+        self.execute(plan, picture=("tip", f"p{2 + s.n_steps // 2}"))  # halfway through the sweep
         return True
 
     def return_home(self, previous_plan) -> None:
@@ -588,7 +596,7 @@ def _save_pictures(out_dir, scenario: Scenario, data: dict) -> dict:
                                      proposal.found)
         if view is not None and proposal.info.get("region_corners"):
             names["region"] = _plot_region(out / f"{stem}_region.png", view, proposal)
-    for key in ("before", "during", "after"):
+    for key in ("before", "tip", "during", "after"):
         if key in data:
             _save_png(out / f"{stem}_{key}.png", data[key])
             names[key] = f"{stem}_{key}.png"

@@ -59,6 +59,12 @@ SELF_CLEARANCE = 0.002
 CARRY_TILT_DEG = 20.0
 TURNABLE = ("lift", "preplace", "retreat")
 CARRIED = ("lift", "preplace", "place")  # the segments that end there move the object held
+# SNOPT's major iterations for an IK with a distance bound (default 1000). Started from the
+# unconstrained answer, a solve that succeeds converges in a few (about 1 ms, at most 20 over
+# three wall-side scenes, the same successes at 100 as at 1000), while one that fails ran on
+# for up to 0.2 s (0.11 s on average: 8 such failures were most of a hybrid pick's 1.1 s of
+# planning beside a wall, drop seed 5107); at 100 a failure takes about 16 ms
+IK_MAJOR_ITERATIONS = 100
 # m the robot keeps from the bins along a move through given poses (:meth:`MotionPlanner.plan_through`,
 # e.g. a tip: the closed fingertips sweep low, near the floor and a wall)
 PATH_MIN_DISTANCE = 0.003
@@ -271,7 +277,7 @@ class MotionPlanner:
         ``SELF_CLEARANCE``; cost ``|q - q_seed|^2``, started at ``q_guess``."""
         from pydrake.math import RotationMatrix
         from pydrake.multibody.inverse_kinematics import InverseKinematics, MinimumDistanceLowerBoundConstraint
-        from pydrake.solvers import Solve
+        from pydrake.solvers import SnoptSolver, Solve, SolverOptions
 
         self.n_ik += 1
         self.plant.SetPositions(self.plant_context, self.full_q(q_guess, width))
@@ -293,7 +299,11 @@ class MotionPlanner:
         prog.AddBoundingBoxConstraint(finger, finger, q[self.wsg_q_index])
         prog.AddQuadraticErrorCost(np.eye(len(self.iiwa_q_index)), q_seed, q[self.iiwa_q_index])
         prog.SetInitialGuess(q, self.full_q(q_guess, width))
-        result = Solve(prog)
+        options = None
+        if min_distance is not None or self_clearance:
+            options = SolverOptions()
+            options.SetOption(SnoptSolver.id(), "Major iterations limit", IK_MAJOR_ITERATIONS)
+        result = Solve(prog, solver_options=options)
         if not result.is_success():
             return None
         return np.asarray(result.GetSolution(q))[self.iiwa_q_index]
