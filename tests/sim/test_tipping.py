@@ -73,6 +73,14 @@ def test_no_wall_blocks_an_object_with_room_for_a_finger_beside_its_narrow_side(
     assert blocking_wall(free[:2], BIN) is None  # too few points to say
 
 
+def test_an_object_that_would_land_ungraspable_is_not_tipped():
+    # a cracker box on its side against the wall: tipped, it would lie flat, 16 x 21 cm
+    standing = _box_points((0.765 - 0.06, 0.765), (-0.105, 0.105), 0.16)
+    assert blocking_wall(standing, BIN) is not None and tip_move(standing, BIN) is None
+    # a bottle on its narrow side lands on its broad one, 9 cm across: graspable
+    assert tip_move(_box_points((0.765 - 0.05, 0.765), (-0.095, 0.095), 0.094), BIN) is not None
+
+
 def test_a_round_object_is_blocked_by_any_near_wall():
     ang = np.linspace(0, 2 * np.pi, 60, endpoint=False)
     r, cx, cy = 0.033, 0.58, -0.265 + 0.012 + 0.033  # a standing can 12 mm from the -y wall

@@ -132,8 +132,11 @@ def _X_WG_at(tip_centre_W: np.ndarray, along_wall_W: np.ndarray, finger_tip_y: f
 
 def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None = None,
              press: float | None = None, gripper=None) -> TipMove | None:
-    """The tip away from :func:`blocking_wall`, or None when no wall blocks the object or
-    the camera saw no top at the touch point. ``press`` defaults to the first of
+    """The tip away from :func:`blocking_wall`, or None when no wall blocks the object, the
+    camera saw no top at the touch point, or the object would land ungraspable: tipped over,
+    its height lies along the floor beside its extent along the wall, and when both are wider
+    than the pads open (a cracker box standing on its side, drop seed 5406, tipped flat)
+    nothing could close on it any more. ``press`` defaults to the first of
     ``settings.press_depths``."""
     from fvitgrasp.geometry.gripper import WSG_50
 
@@ -154,6 +157,8 @@ def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None =
         return None
     height = float(under[:, 2].max()) - floor_z
     along = pts @ t
+    if min(float(pts[:, 2].max()) - floor_z, float(along.max() - along.min())) > gripper.pad_gap():
+        return None
     pivot = edge * d + 0.5 * (along.min() + along.max()) * t
     pivot[2] = floor_z
     up = np.array([0.0, 0.0, 1.0])
