@@ -12,7 +12,10 @@ first. One episode:
    candidate is tried when one fails);
 5. the iiwa and WSG follow the plan in simulation; then the source bin's camera looks again:
    when it still sees the object (it slipped out of the gripper) the arm returns home and
-   steps 3-5 repeat on that new view, up to ``max_pick_attempts`` picks. Success (judged from
+   steps 3-5 repeat on that new view, up to ``max_pick_attempts`` picks. An object that lies
+   against a bin wall with no room for a finger beside it (nothing feasible, or before a
+   re-pick of one too long to close on along the wall) is first tipped away from the wall
+   (:mod:`fvitgrasp.sim.tipping`; not a pick) and looked at again. Success (judged from
    the simulator's state, never used for control) is the object *resting inside the target
    bin* at the end.
 
@@ -409,7 +412,8 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     ``ungraspable`` when no two-finger grasp can exist in the object's resting pose; propose;
     plan; execute; look again, and pick again while the object is still in the source bin
     (skipping grasps that failed; with the proposal's wider search, ``Proposal.widen``,
-    when it has one: the hybrid's region is not trusted twice).
+    when it has one: the hybrid's region is not trusted twice); tip an object off a wall
+    that leaves no room for a finger (:meth:`_Episode.tip`) and look again.
     """
     from fvitgrasp.geometry.graspability import assess_graspability
     from fvitgrasp.geometry.gripper import WSG_50
