@@ -12,7 +12,9 @@ an interrupted run resumes.
 source camera's RGB image first and builds the point cloud only from the depth pixels of its
 predicted region (grown by ``--margin-px``, between the bin's floor and rim); the antipodal
 search runs there, with the whole bin as recorded fallback (``n_region_fallbacks``). An
-object no two-finger grasp can hold in its resting pose ends the episode as ``ungraspable``.
+object no two-finger grasp can hold in its resting pose ends the episode as ``ungraspable``;
+one lying against a bin wall with no room for a finger beside it is tipped away from the wall
+with the closed fingertips first, then looked at again (``n_tips``).
 ``summary_<method>.json`` is written next to ``summary.json``, so both methods can share
 ``--out``; a rerun with other settings into an ``--out`` is refused, naming them.
 ``fvitgrasp compare`` runs both methods on the same scenes.
