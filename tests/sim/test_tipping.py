@@ -73,12 +73,16 @@ def test_no_wall_blocks_an_object_with_room_for_a_finger_beside_its_narrow_side(
     assert blocking_wall(free[:2], BIN) is None  # too few points to say
 
 
-def test_an_object_that_would_land_ungraspable_is_not_tipped():
+def test_whether_a_tipped_object_would_land_graspable():
+    from fvitgrasp.geometry.gripper import WSG_50
+
     # a cracker box on its side against the wall: tipped, it would lie flat, 16 x 21 cm
-    standing = _box_points((0.765 - 0.06, 0.765), (-0.105, 0.105), 0.16)
-    assert blocking_wall(standing, BIN) is not None and tip_move(standing, BIN) is None
-    # a bottle on its narrow side lands on its broad one, 9 cm across: graspable
-    assert tip_move(_box_points((0.765 - 0.05, 0.765), (-0.095, 0.095), 0.094), BIN) is not None
+    standing = tip_move(_box_points((0.765 - 0.06, 0.765), (-0.105, 0.105), 0.16), BIN)
+    assert standing.top_height == pytest.approx(0.16) and standing.along_wall == pytest.approx(0.21)
+    assert not standing.lands_within(WSG_50.pad_gap())
+    # a bottle on its narrow side lands on its broad one, 9.4 cm across: graspable
+    bottle = tip_move(_box_points((0.765 - 0.05, 0.765), (-0.095, 0.095), 0.094), BIN)
+    assert bottle.lands_within(WSG_50.pad_gap())
 
 
 def test_a_round_object_is_blocked_by_any_near_wall():
@@ -148,8 +152,9 @@ def test_a_bottle_against_a_wall_is_tipped_off_it_and_picked(drake_models):
 @pytest.mark.sim
 def test_a_re_pick_tips_first_only_an_object_too_long_to_close_on_along_its_wall(drake_models, monkeypatch):
     """After a pick that did not hold, a blocked object is tipped before the next pick only
-    when it is longer along the wall than ``repick_along_wall``; a shorter one is closed on
-    along the wall as it lies. With nothing feasible at all, any blocked object is tipped."""
+    when it is longer along the wall than ``repick_along_wall`` and would not land wider
+    than the gripper opens; a shorter one is closed on along the wall as it lies. With
+    nothing feasible at all, any blocked object is tipped."""
     import dataclasses
 
     import fvitgrasp.sim.tipping as tipping
@@ -164,11 +169,13 @@ def test_a_re_pick_tips_first_only_an_object_too_long_to_close_on_along_its_wall
                         lambda *a, **k: planned.append(a) or Plan(False, "not planned here"))
     move = tip_move(_box_points((0.715, 0.765), (-0.09, 0.09), 0.09), BIN)
     limit = TipSettings().repick_along_wall
-    for along, before_repick, plans in ((limit - 0.01, True, False), (limit + 0.01, True, True),
-                                        (limit - 0.01, False, True)):
-        this = dataclasses.replace(move, along_wall=along)
+    cases = [(limit - 0.01, 0.09, True, False), (limit + 0.01, 0.09, True, True),
+             (0.21, 0.16, True, False),  # it would land flat, wider than the gripper opens
+             (limit - 0.01, 0.09, False, True), (0.21, 0.16, False, True)]
+    for along, top, before_repick, plans in cases:
+        this = dataclasses.replace(move, along_wall=along, top_height=top)
         monkeypatch.setattr(tipping, "tip_move", lambda *a, _m=this, **k: _m)
         n = len(planned)
         assert ep.tip(np.zeros((40, 3)), "bin1", 0.0, before_repick=before_repick) is False  # the stub never plans
-        assert (len(planned) > n) == plans, (along, before_repick)
-    assert [t["planned"] for t in ep.rec.tips] == [False, False] and ep.rec.n_tips == 0
+        assert (len(planned) > n) == plans, (along, top, before_repick)
+    assert [t["planned"] for t in ep.rec.tips] == [False, False, False] and ep.rec.n_tips == 0

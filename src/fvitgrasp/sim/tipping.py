@@ -83,8 +83,17 @@ class TipMove:
     pivot_W: np.ndarray       # (3,) middle of the room-side bottom edge, on the floor
     height: float             # m, the seen top above the floor at the touch point
     along_wall: float         # m, the object's seen extent along the wall
+    top_height: float         # m, the object's seen top above the floor
     press: float              # m below that top the fingertips are commanded
     poses: list               # X_WG (4, 4) in order
+
+    def lands_within(self, opening: float) -> bool:
+        """Whether the object, tipped over, would still have a side narrower than ``opening``
+        (m): its height then lies along the floor beside its extent along the wall. A cracker
+        box standing on its side (drop seed 5406) would not: tipped flat, 16 x 21 cm, nothing
+        closes on it. Seen from above, a box leaning on the wall looks taller and longer than
+        it is, so this is asked only where a grasp is still possible without the tip."""
+        return min(self.top_height, self.along_wall) <= opening
 
     def describe(self) -> str:
         return (f"tipped away from {self.wall} ({self.gap * 1e3:.0f} mm from it; pressed {self.press * 1e3:.0f} mm "
@@ -132,11 +141,8 @@ def _X_WG_at(tip_centre_W: np.ndarray, along_wall_W: np.ndarray, finger_tip_y: f
 
 def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None = None,
              press: float | None = None, gripper=None) -> TipMove | None:
-    """The tip away from :func:`blocking_wall`, or None when no wall blocks the object, the
-    camera saw no top at the touch point, or the object would land ungraspable: tipped over,
-    its height lies along the floor beside its extent along the wall, and when both are wider
-    than the pads open (a cracker box standing on its side, drop seed 5406, tipped flat)
-    nothing could close on it any more. ``press`` defaults to the first of
+    """The tip away from :func:`blocking_wall`, or None when no wall blocks the object or
+    the camera saw no top at the touch point. ``press`` defaults to the first of
     ``settings.press_depths``."""
     from fvitgrasp.geometry.gripper import WSG_50
 
@@ -157,8 +163,6 @@ def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None =
         return None
     height = float(under[:, 2].max()) - floor_z
     along = pts @ t
-    if min(float(pts[:, 2].max()) - floor_z, float(along.max() - along.min())) > gripper.pad_gap():
-        return None
     pivot = edge * d + 0.5 * (along.min() + along.max()) * t
     pivot[2] = floor_z
     up = np.array([0.0, 0.0, 1.0])
@@ -172,4 +176,5 @@ def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None =
         rd, rz = r_d * np.cos(th) + r_z * np.sin(th), -r_d * np.sin(th) + r_z * np.cos(th)
         poses.append(at(rd, rz))
     poses.append(at(rd, rz + s.lift_height))
-    return TipMove(name, gap, d, pivot, height, float(along.max() - along.min()), press, poses)
+    return TipMove(name, gap, d, pivot, height, float(along.max() - along.min()),
+                   float(pts[:, 2].max()) - floor_z, press, poses)
