@@ -138,7 +138,7 @@ class EpisodeOptions:
     max_narrow_plan_attempts: int = 3    # ... of a proposal with a wider one to fall back on (the
                                          # hybrid's region): its candidates lie close together, and
                                          # when the first fail to plan (no arm pose beside a wall) the
-                                         # rest fail alike, slowly (a failing constrained IK: up to 0.35 s)
+                                         # rest fail alike (8 such plans took 1.1 s, drop seed 5107)
     max_pick_attempts: int = 3           # picks tried while the object is still in the source bin
     min_object_points: int = 30          # of the look's sparse points (every 2nd pixel)
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
