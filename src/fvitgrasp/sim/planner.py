@@ -415,13 +415,10 @@ class MotionPlanner:
                         n_ik_solves=self.n_ik - n_ik0)
         keyframes["home"] = home
         names = list(keyframes)
-        qs = [np.asarray(q_start, dtype=float)] + [keyframes[n] for n in names]
-        times = [t_start]
-        for k, (qa, qb) in enumerate(zip(qs[:-1], qs[1:])):
-            long_move = k in (0, 1, len(qs) - 3, len(qs) - 2)  # to the first pose, down from it, the lift, home
-            times.append(times[-1] + self.segment_time(qa, qb, tm.min_segment_time if long_move else step_time))
-        Q = np.column_stack(qs)
-        q_traj = PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q))
+        n = len(names)
+        long_moves = (0, 1, n - 2, n - 1)  # to the first pose, down from it, the lift, home
+        q_traj, times = self._timed_path([q_start] + [keyframes[k] for k in names], t_start,
+                                         [tm.min_segment_time if k in long_moves else step_time for k in range(n)])
         ow = self.open_width
         t_closed = min(t_start + tm.close_time, times[1])
         t_end = times[-1]
@@ -434,14 +431,21 @@ class MotionPlanner:
     def joint_path(self, qs: list, t_start: float):
         """(trajectory, t_end): straight joint-space segments through the configurations
         ``qs`` (stopping at each), timed like the pick-and-place segments."""
+        traj, times = self._timed_path(qs, t_start, [self.scenario.timings.min_segment_time] * (len(qs) - 1))
+        return traj, times[-1]
+
+    def _timed_path(self, qs: list, t_start: float, min_times: list) -> tuple[object, list]:
+        """(trajectory, arrival times from ``t_start`` on): cubic segments with zero velocity
+        at each of the configurations ``qs``, segment ``k`` taking at least ``min_times[k]``
+        (:meth:`segment_time`)."""
         from pydrake.trajectories import PiecewisePolynomial
 
-        tm = self.scenario.timings
+        qs = [np.asarray(q, dtype=float) for q in qs]
         times = [t_start]
-        for qa, qb in zip(qs[:-1], qs[1:]):
-            times.append(times[-1] + self.segment_time(np.asarray(qa), np.asarray(qb), tm.min_segment_time))
-        Q = np.column_stack([np.asarray(q, dtype=float) for q in qs])
-        return PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q)), times[-1]
+        for qa, qb, min_time in zip(qs[:-1], qs[1:], min_times):
+            times.append(times[-1] + self.segment_time(qa, qb, min_time))
+        Q = np.column_stack(qs)
+        return PiecewisePolynomial.CubicHermite(np.array(times), Q, np.zeros_like(Q)), times
 
     def hold_open(self, t_start: float, t_end: float):
         """A WSG schedule that keeps the gripper open from ``t_start`` to ``t_end``."""
