@@ -186,3 +186,27 @@ def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models,
     assert plan is None and reasons == ["stub: no plan"] * len(tried)
     assert len(tried) == (opts.max_narrow_plan_attempts if narrow else opts.max_plan_attempts)
     assert opts.max_narrow_plan_attempts == 3 < opts.max_plan_attempts
+
+
+@pytest.mark.slow
+def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models):
+    """A mustard bottle standing 6 cm past bin1's centre: the search's 8 best candidates all
+    approach tilted by 30 or 60 degrees, and the arm reaches none of their pre-grasps
+    ("no feasible motion plan ... inverse kinematics found no pregrasp configuration", for
+    both methods). When nothing plans, the whole bin is searched again for straight-down
+    approaches only, and one of those plans."""
+    import dataclasses
+
+    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario("006_mustard_bottle", 5609)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    tools = EpisodeTools(scenario)
+    before = run_episode(scenario, tools=tools, options=EpisodeOptions(straight_down_retry=False))
+    assert not before.success and "pregrasp configuration" in before.reason
+    assert before.object_extents["height_m"] > 0.18 and before.n_straight_down == 0  # standing, as dropped
+    rec = run_episode(scenario, tools=tools)
+    assert rec.success and rec.n_attempts == 1, rec.reason
+    assert rec.n_straight_down == 1 and rec.proposals[-1] == {"fallback": "", "search": "straight down"}
+    assert rec.t_start_to_plan_s > 0 and rec.n_tips == 0

@@ -314,6 +314,27 @@ def test_empty_or_off_object_region_falls_back_to_the_whole_bin(view, whole_clou
 
 
 @pytest.mark.sim
+def test_the_straight_down_search_has_only_the_most_vertical_approaches(view, whole_cloud, scenario, checker):
+    """What either method searches after none of its candidates planned: the whole bin, each
+    side seed's roll 0 only (its approach the steepest one across its closing axis), and the
+    most seeds."""
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+    from fvitgrasp.sim.proposers import straight_down
+
+    usual = GeometricProposer().propose(view, scenario, np.random.default_rng(0), checker)
+    down = straight_down(view, scenario, np.random.default_rng(0), checker)
+    assert len(down.p_W) == len(whole_cloud) and down.info == {"search": "straight down"} and not down.fallback
+    assert down.found.feasible.any() and down.t_search_s > 0 and down.t_detector_s == 0
+    side = ~down.found.grasps.top_face
+    assert side.any() and np.all(down.found.grasps.roll[side] == 0)
+    # roll 0 starts each side seed's approach as steep as its closing axis allows: steeper,
+    # on the whole, than the usual search's, which has tilted rolls among its candidates
+    assert np.any(usual.found.grasps.roll[~usual.found.grasps.top_face] != 0)
+    assert -down.found.X_WG[:, 2, 1].mean() > -usual.found.X_WG[:, 2, 1].mean()
+    assert len(np.unique(down.found.grasps.seed_index)) <= GraspSearchSettings().n_seeds + GraspSearchSettings().n_top_seeds
+
+
+@pytest.mark.sim
 @pytest.mark.slow
 def test_one_hybrid_episode_moves_the_object_to_the_other_bin(view, whole_cloud, scenario):
     from fvitgrasp.sim.episode import run_episode

@@ -139,7 +139,8 @@ def handle(args: argparse.Namespace) -> int:
 STOPPING_RULE = ("both methods: antipodal seeds at one density on the searched cloud (0.12 per point, 30 to "
                  "120, and a fifth as many on upward faces), the best 100 candidates ranked "
                  "and checked against the bins best first until 8 pass, the planner tries those best first "
-                 "and stops at the first that plans (the hybrid's region: after 3, then the whole bin); "
+                 "and stops at the first that plans (the hybrid's region: after 3, then the whole bin; when "
+                 "none plans, the whole bin again for straight-down approaches only, 120 seeds); "
                  "renderer warmed and the station's first 0.2 s "
                  "simulated before the clock starts")
 
@@ -207,6 +208,8 @@ def markdown_table(report: dict) -> str:
          _cell(h, "n_grasp_candidates", fmt="{:.1f}"), ""),
         ("fallbacks to the whole bin", str(g.get("n_fallbacks", 0)), str(h.get("n_fallbacks", 0)), ""),
         ("objects tipped off a wall", str(g.get("n_tips", 0)), str(h.get("n_tips", 0)), ""),
+        ("straight-down searches after nothing planned", str(g.get("n_straight_down", 0)),
+         str(h.get("n_straight_down", 0)), ""),
     ]
     lines = ["| per episode (mean) | geometric | hybrid | geometric / hybrid |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]

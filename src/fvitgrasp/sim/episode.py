@@ -92,6 +92,8 @@ class EpisodeResult:
     n_region_fallbacks: int = 0          # hybrid: detected regions that gave nothing -> whole bin
     n_tips: int = 0                      # objects tipped away from a wall that blocked every grasp
     tips: list = field(default_factory=list)  # each tip tried: what it did, whether it planned
+    n_straight_down: int = 0             # searches again for straight-down approaches only, after
+                                         # no candidate planned (see proposers.straight_down)
     object_extents: dict = field(default_factory=dict)
     proposals: list = field(default_factory=list)
     X_WO_final: list = field(default_factory=list)
@@ -145,6 +147,7 @@ class EpisodeOptions:
                                          # may keep rolling slowly on a frictionless-rolling floor)
     max_extra_settle_time: float = 3.0   # s of extra simulation to let it come to rest
     tip: TipSettings | None = field(default_factory=TipSettings)  # None: never tip an object off a wall
+    straight_down_retry: bool = True     # no candidate planned: search again, straight down only
 
 
 class EpisodeTools:
@@ -420,7 +423,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     """
     from fvitgrasp.geometry.graspability import assess_graspability
     from fvitgrasp.geometry.gripper import WSG_50
-    from fvitgrasp.sim.proposers import GeometricProposer
+    from fvitgrasp.sim.proposers import GeometricProposer, straight_down
 
     proposer = proposer or GeometricProposer()
     _quiet_drake()
@@ -493,6 +496,14 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
             if proposal.found.feasible.any():
                 plan, more = ep.plan_timed(proposal, source, target)
                 reasons += more
+        if plan is None and opts.straight_down_retry:
+            # the arm reaches a straight-down approach where tilted ones are out of reach
+            retry = ep.propose(straight_down, view, rng)
+            rec.n_straight_down += 1
+            if retry.found.feasible.any():
+                plan, more = ep.plan_timed(retry, source, target)
+                reasons += more
+                proposal = retry if plan is not None else proposal
         if plan is None and ep.tip(points, source, t_start):
             view, points = ep.look(source)
             widen = None
@@ -741,6 +752,7 @@ def summarize(records: list[dict]) -> dict:
                          if records and all(r.get(key) is not None for r in records)}
     summary["n_fallbacks"] = int(sum(r.get("n_region_fallbacks", 0) for r in records))
     summary["n_tips"] = int(sum(r.get("n_tips", 0) for r in records))
+    summary["n_straight_down"] = int(sum(r.get("n_straight_down", 0) for r in records))
     failures: dict = {}
     for r in records:
         if not r["success"]:

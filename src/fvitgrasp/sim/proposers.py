@@ -33,7 +33,7 @@ import numpy as np
 from fvitgrasp.sim.hybrid import HybridSettings, as_rects, region_corners
 from fvitgrasp.sim.perception import BinView, CloudSettings, polygon_pixels, region_columns, view_cloud
 
-__all__ = ["Proposal", "GraspProposer", "GeometricProposer", "HybridProposer"]
+__all__ = ["Proposal", "GraspProposer", "GeometricProposer", "HybridProposer", "straight_down"]
 
 
 @dataclass
@@ -143,6 +143,26 @@ def _whole_bin(view: BinView, scenario, rng, checker, cloud: CloudSettings, sear
     t2 = time.perf_counter()
     n_pixels = int(np.isfinite(view.depth).sum())
     return Proposal(found, p_W, n_W, t1 - t0, 0.0, t2 - t1, n_pixels)
+
+
+def straight_down(view: BinView, scenario, rng: np.random.Generator, checker,
+                  cloud: CloudSettings | None = None) -> Proposal:
+    """The whole bin searched again for the approaches the arm reaches most easily: each
+    seed's roll 0 only (straight down where the closing axis is horizontal), from the most
+    seeds the settings allow. Either method's episode asks for it when none of its candidates
+    plans. The search ranks approaches tilted up to 60 degrees nearly as high as straight
+    ones, and over the far side of the bin every tilted one can be out of reach: a standing
+    mustard bottle 6 cm past the bin's centre had all its 8 best candidates tilted by 30 or
+    60 degrees and none with an inverse-kinematics solution, while the straight-down ones
+    that a search with every seed finds have one."""
+    import dataclasses
+
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+
+    search = dataclasses.replace(GraspSearchSettings(), n_rotations=1, seeds_per_point=None)
+    proposal = _whole_bin(view, scenario, rng, checker, cloud or CloudSettings(), search)
+    proposal.info = {"search": "straight down"}
+    return proposal
 
 
 @dataclass
