@@ -14,7 +14,9 @@ predicted region (grown by ``--margin-px``, between the bin's floor and rim); th
 search runs there, with the whole bin as recorded fallback (``n_region_fallbacks``). An
 object no two-finger grasp can hold in its resting pose ends the episode as ``ungraspable``;
 one lying against a bin wall with no room for a finger beside it is tipped away from the wall
-with the closed fingertips first, then looked at again (``n_tips``).
+with the closed fingertips first, then looked at again (``n_tips``). When none of a pick's
+candidates plans, the whole bin is searched once more for straight-down approaches only, the
+arm's most reachable ones (``n_straight_down``).
 ``summary_<method>.json`` is written next to ``summary.json``, so both methods can share
 ``--out``; a rerun with other settings into an ``--out`` is refused, naming them.
 ``fvitgrasp compare`` runs both methods on the same scenes.
