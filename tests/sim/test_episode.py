@@ -210,3 +210,28 @@ def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models):
     assert rec.success and rec.n_attempts == 1, rec.reason
     assert rec.n_straight_down == 1 and rec.proposals[-1] == {"fallback": "", "search": "straight down"}
     assert rec.t_start_to_plan_s > 0 and rec.n_tips == 0
+
+
+@pytest.mark.slow
+def test_a_standing_cracker_box_is_not_closed_on_by_a_sliver(drake_models):
+    """A cracker box standing on end (66 mm thick): its two best candidates have no IK
+    solution, and the next ones, straight down, saw only 13-16 mm of cloud between the pads.
+    At a 12 mm minimum they passed, closed on the box's top edge, and knocked it flat
+    ("pick attempt 2: ungraspable"); at 18 mm (``GraspSearchSettings.min_width``, below the
+    24 mm of the thinnest catalogue object) they are dropped and the box is picked."""
+    import dataclasses
+
+    from fvitgrasp.sim.episode import EpisodeTools, run_episode
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+    from fvitgrasp.sim.proposers import GeometricProposer
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario("003_cracker_box", 5802)
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    tools = EpisodeTools(scenario)
+    before = run_episode(scenario, GeometricProposer(search=GraspSearchSettings(min_width=0.012)), tools=tools)
+    assert not before.success and "ungraspable" in before.reason and before.n_attempts == 2
+    rec = run_episode(scenario, tools=tools)
+    assert GraspSearchSettings().min_width == 0.018
+    assert rec.object_extents["height_m"] > 0.2 and not rec.ungraspable  # standing on end
+    assert rec.success and rec.n_attempts == 1, rec.reason
