@@ -106,7 +106,7 @@ class _FixedRect:
         return self.rects
 
 
-def _whole_bin_hybrid_episode(obj: str, seed: int, rect, search=None):
+def _whole_bin_hybrid_episode(obj: str, seed: int, rect, search=None, options=None):
     import dataclasses
 
     from fvitgrasp.sim.episode import run_episode
@@ -115,7 +115,7 @@ def _whole_bin_hybrid_episode(obj: str, seed: int, rect, search=None):
 
     scenario = Scenario(obj, seed)
     scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
-    return run_episode(scenario, HybridProposer(_FixedRect(rect), search=search))
+    return run_episode(scenario, HybridProposer(_FixedRect(rect), search=search), options=options)
 
 
 @pytest.mark.slow
@@ -235,3 +235,21 @@ def test_a_standing_cracker_box_is_not_closed_on_by_a_sliver(drake_models):
     assert GraspSearchSettings().min_width == 0.018
     assert rec.object_extents["height_m"] > 0.2 and not rec.ungraspable  # standing on end
     assert rec.success and rec.n_attempts == 1, rec.reason
+
+
+@pytest.mark.slow
+def test_a_bottle_on_its_side_is_lifted_clear_of_the_rim(drake_models):
+    """A mustard bottle lying on its narrow side (9 cm tall) and the rectangle the shipped
+    detector gave on it. The camera sees only its top half: the lowest point seen lies 4.7 cm
+    above the floor. The lift height came from that point, 6 cm above the rim, so the bottle's
+    lower half passed 1.3 cm above bin1's rim, caught it on the way across and fell between
+    the bins ("object ended outside both bins"). The lift height now counts from the floor the
+    object rests on; with the 1.3 cm the old rule left, it falls again."""
+    from fvitgrasp.sim.episode import EpisodeOptions
+
+    rect = [400.17, 292.68, 0.22, 53.63, 13.13]
+    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 5100, rect)
+    assert rec.success and rec.n_attempts == 1, rec.reason
+    assert rec.object_extents["height_m"] < 0.1  # on its side, as dropped
+    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 5100, rect, options=EpisodeOptions(lift_clearance=0.013))
+    assert not rec.success and "outside both bins" in rec.reason

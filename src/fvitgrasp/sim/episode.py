@@ -148,6 +148,8 @@ class EpisodeOptions:
     max_extra_settle_time: float = 3.0   # s of extra simulation to let it come to rest
     tip: TipSettings | None = field(default_factory=TipSettings)  # None: never tip an object off a wall
     straight_down_retry: bool = True     # no candidate planned: search again, straight down only
+    lift_clearance: float = 0.06         # m above the bins' rims that the object's lowest possible
+                                         # point (the floor it rests on) is lifted to before it is carried
 
 
 class EpisodeTools:
@@ -219,7 +221,6 @@ class _Episode:
         self.plant_ctx = self.plant.GetMyContextFromRoot(self.ctx)
         self.data: dict = {}  # what the pictures are drawn from
         self.object_centre_W = None  # of the latest look
-        self.object_bottom_z = None  # lowest seen object point of the latest look (m, world z)
         self.failed_X_WG: list[np.ndarray] = []  # grasps executed that did not hold
         self.pictures: dict[str, str] = {}
 
@@ -238,7 +239,6 @@ class _Episode:
         self.rec.t_perception_s += t2 - t0
         # where the object is set down from: the middle of what the camera sees of it
         self.object_centre_W = (points.min(axis=0) + points.max(axis=0)) / 2 if len(points) else None
-        self.object_bottom_z = float(points[:, 2].min()) if len(points) else None
         return view, points
 
     def picture(self, key: str) -> None:
@@ -282,6 +282,7 @@ class _Episode:
         rec, found = self.rec, proposal.found
         object_centre_W = self.object_centre_W
         rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
+        floor_z = _floor_z(self.scenario, source)
         q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
         reasons = []
         # a re-pick does not repeat a grasp that already failed to hold (unless nothing else is left)
@@ -292,11 +293,13 @@ class _Episode:
         for turn, ranks in ((False, order[:tries]), (True, bent)):
             for rank in ranks:
                 X_WG = found.grasps.X_WG[rank]
-                # how far the object reaches below G: from the whole object the look saw, not the
-                # searched cloud, which for the hybrid is the detected region only (a standing box's
-                # top face: its bottom, 20 cm lower, would drag over the bin wall)
-                hang = X_WG[2, 3] - lowest_point_z(proposal.p_W, self.object_bottom_z)
-                lift_z = max(rim + hang + 0.06, X_WG[2, 3] + 0.1)
+                # how far the object reaches below G: to the floor it rests on. Not to the lowest
+                # point seen: the searched cloud is, for the hybrid, the detected region only (a
+                # standing box's top face: its bottom, 20 cm lower, dragged over the bin wall), and
+                # one camera sees only the top half of a bottle on its side (the lowest seen
+                # point 4.7 cm above the floor: carried across, it caught the rim and fell)
+                hang = X_WG[2, 3] - floor_z
+                lift_z = max(rim + hang + self.opts.lift_clearance, X_WG[2, 3] + 0.1)
                 candidate = self.tools.planner.plan_pick_and_place(X_WG, q_now, self.ctx.get_time(), source,
                                                                    target, lift_z, object_centre_W, turn=turn)
                 rec.n_ik_solves += candidate.n_ik_solves
@@ -534,18 +537,6 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
                 widen = None
     ep.picture("after")
     return ep.finish("", t_episode)
-
-
-def lowest_point_z(searched_p_W: np.ndarray, look_bottom_z: float | None) -> float:
-    """World height of the lowest object point seen: of the searched cloud and of the look's
-    whole-object points together (the hybrid's cloud is only the detected region; either may
-    be all there is)."""
-    zs = [float(np.min(searched_p_W[:, 2]))] if len(searched_p_W) else []
-    if look_bottom_z is not None:
-        zs.append(float(look_bottom_z))
-    if not zs:
-        raise ValueError("no object point seen: nothing to lift")
-    return min(zs)
 
 
 def repeats_a_failure(X_WG: np.ndarray, failed: list, distance: float = 0.02, angle_deg: float = 30.0) -> bool:
