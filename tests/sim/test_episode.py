@@ -213,28 +213,28 @@ def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models):
 
 
 @pytest.mark.slow
-def test_a_standing_cracker_box_is_not_closed_on_by_a_sliver(drake_models):
-    """A cracker box standing on end (66 mm thick): its two best candidates have no IK
-    solution, and the next ones, straight down, saw only 13-16 mm of cloud between the pads.
-    At a 12 mm minimum they passed, closed on the box's top edge, and knocked it flat
-    ("pick attempt 2: ungraspable"); at 18 mm (``GraspSearchSettings.min_width``, below the
-    24 mm of the thinnest catalogue object) they are dropped and the box is picked."""
+def test_a_standing_cracker_box_keeps_its_top_face(drake_models, monkeypatch):
+    """A cracker box standing on end reaches the bin's rim, its top face a few millimetres
+    above it. Cropped at the rim, its cloud had the side faces only: the best candidates had
+    no IK solution and the next, straight down, saw 13 mm of cloud between the pads; they
+    closed on the box's top edge and knocked it flat ("pick attempt 2: ungraspable"). The
+    crop now reaches 5 cm above the rim (``CloudSettings.above_rim``) and the box is picked."""
     import dataclasses
 
+    import fvitgrasp.sim.perception as perception
     from fvitgrasp.sim.episode import EpisodeTools, run_episode
-    from fvitgrasp.sim.grasping import GraspSearchSettings
-    from fvitgrasp.sim.proposers import GeometricProposer
     from fvitgrasp.sim.scenario import Scenario
 
     scenario = Scenario("003_cracker_box", 5802)
     scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
     tools = EpisodeTools(scenario)
-    before = run_episode(scenario, GeometricProposer(search=GraspSearchSettings(min_width=0.012)), tools=tools)
-    assert not before.success and "ungraspable" in before.reason and before.n_attempts == 2
     rec = run_episode(scenario, tools=tools)
-    assert GraspSearchSettings().min_width == 0.018
-    assert rec.object_extents["height_m"] > 0.2 and not rec.ungraspable  # standing on end
+    assert rec.object_extents["height_m"] > 0.21 and not rec.ungraspable  # on end; its top seen
     assert rec.success and rec.n_attempts == 1, rec.reason
+    interior = perception.bin_interior_box
+    monkeypatch.setattr(perception, "bin_interior_box", lambda spec, wall, floor, above=0.0: interior(spec, wall, floor))
+    before = run_episode(scenario, tools=tools)
+    assert not before.success and "ungraspable" in before.reason and before.n_attempts == 2
 
 
 @pytest.mark.slow

@@ -451,3 +451,21 @@ def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, v
     np.testing.assert_allclose(rec["proposals"][0]["rect"][:2], [u, v], atol=1.0)
     summary = json.loads((tmp_path / "hybrid" / "summary_hybrid.json").read_text())
     assert summary["n_episodes"] == 1 and summary["n_fallbacks"] == 0
+
+
+def test_the_crop_reaches_above_the_rim():
+    """The bin's interior box shrinks by the wall and floor margins, and its top lies
+    ``above_rim`` over the rim: a cracker box standing on end tops the rim by millimetres."""
+    from fvitgrasp.sim.perception import bin_interior_box
+
+    spec = Scenario(OBJECT, SEED).bin("bin1")
+    settings = CloudSettings()
+    lo, hi = bin_interior_box(spec, settings.wall_margin, settings.floor_margin, settings.above_rim)
+    floor = spec.X_WB()[2, 3] + spec.floor_height
+    rim = floor + spec.inner_size[2]
+    assert settings.above_rim == 0.05
+    assert hi[2] == pytest.approx(rim + 0.05) and lo[2] == pytest.approx(floor + settings.floor_margin)
+    centre = spec.X_WB()[:3, 3]
+    half = np.asarray(spec.inner_size[:2]) / 2 - settings.wall_margin
+    np.testing.assert_allclose(np.sort(np.abs(hi[:2] - centre[:2])), np.sort(half), atol=1e-9)
+    assert bin_interior_box(spec, settings.wall_margin, settings.floor_margin)[1][2] == pytest.approx(rim)

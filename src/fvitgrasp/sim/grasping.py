@@ -47,8 +47,7 @@ class GraspSearchSettings:
     max_grasps: int = 100
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.006           # Drake-side minimum distance gripper <-> bins (m)
-    min_width: float = 0.018           # cloud extent between the fingers (m), see search_grasps: the
-                                       # thinnest side of any catalogue object is 24 mm (gelatin box)
+    min_width: float = 0.012           # cloud extent between the fingers (m), see search_grasps
     top_down_weight: float = 0.5
     com_weight: float = 0.5            # ranking penalty per cm of lever arm to the cloud centroid
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
@@ -247,9 +246,6 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # sampler's width is then that face's thickness (millimetres) and its antipodality is
     # trivially high although nothing is known about the other jaw's contact. Such
     # one-sided candidates are dropped: every object here is thicker than ``min_width``.
-    # (At 12 mm, straight-down candidates that saw 12-16 mm of a standing cracker box, 66 mm
-    # thick, passed; planned after the better ones found no IK solution, they closed on its
-    # top edge and knocked it flat, where nothing can hold it.)
     # The extent is taken over the whole closing region (the fingers' full length), so a
     # top face seen between the fingers counts even when the pads reach below it.
     centre_W = p_W.mean(axis=0) if object_centre_W is None else np.asarray(object_centre_W, dtype=float)

@@ -30,12 +30,15 @@ from fvitgrasp.sim.scenario import BinSpec, CameraSpec
 @dataclass
 class CloudSettings:
     """Point-cloud processing: voxel edge (m), neighbours for normals, crop margins (m) from
-    the walls and above the floor."""
+    the walls and above the floor, and how far above the rim the crop reaches (m): an object
+    may stand taller than the bin is deep (a cracker box on end reaches the rim, its top face
+    a few millimetres above it; cropped at the rim, its cloud had the side faces only)."""
 
     voxel_size: float = 0.005
     normal_neighbours: int = 20
     wall_margin: float = 0.008
     floor_margin: float = 0.004
+    above_rim: float = 0.05
 
 
 @dataclass
@@ -61,15 +64,17 @@ def intrinsics_of(spec: CameraSpec) -> CameraIntrinsics:
     return CameraIntrinsics(spec.width, spec.height, f, f, spec.width / 2 - 0.5, spec.height / 2 - 0.5)
 
 
-def bin_interior_box(spec: BinSpec, wall_margin: float, floor_margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """World-axis-aligned box (lo, hi) around the bin's interior, shrunk by the margins.
+def bin_interior_box(spec: BinSpec, wall_margin: float, floor_margin: float,
+                     above_rim: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """World-axis-aligned box (lo, hi) around the bin's interior, shrunk by the margins, its
+    top ``above_rim`` above the rim (inside the walls nothing but the object is there).
 
     The bin's interior box is mapped through X_WB; for bins yawed by multiples of 90 degrees
     (the default layout) the result is exact.
     """
     sx, sy, sz = np.asarray(spec.inner_size, dtype=float) / 2
     sx, sy = sx - wall_margin, sy - wall_margin
-    z0, z1 = spec.floor_height + floor_margin, spec.floor_height + 2 * sz
+    z0, z1 = spec.floor_height + floor_margin, spec.floor_height + 2 * sz + above_rim
     corners_B = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (z0, z1)])
     corners_W = transform_points(spec.X_WB(), corners_B)
     return corners_W.min(axis=0), corners_W.max(axis=0)
@@ -112,7 +117,7 @@ class BinView:
     depth: np.ndarray      # (H, W) float32, metres, inf/0 invalid
     intrinsics: CameraIntrinsics
     X_WC: np.ndarray       # (4, 4)
-    crop_lo_W: np.ndarray  # the bin's interior box (floor to rim), shrunk by the margins
+    crop_lo_W: np.ndarray  # the bin's interior box (floor to a little above the rim), shrunk by the margins
     crop_hi_W: np.ndarray
     depth_range: tuple[float, float] = (0.0, np.inf)
     # the sparse object points of :func:`object_points`, once the caller has them (every
@@ -126,7 +131,7 @@ def look(station, context, bin_name: str, settings: CloudSettings | None = None)
     scenario = station.scenario
     spec = scenario.camera_for_bin(bin_name)
     rgb, depth = render(station, context, spec.name)
-    lo, hi = bin_interior_box(scenario.bin(bin_name), settings.wall_margin, settings.floor_margin)
+    lo, hi = bin_interior_box(scenario.bin(bin_name), settings.wall_margin, settings.floor_margin, settings.above_rim)
     return BinView(bin_name, spec.name, rgb, depth, intrinsics_of(spec), spec.X_WC(), lo, hi,
                    tuple(spec.depth_range))
 
