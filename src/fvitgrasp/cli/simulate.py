@@ -10,8 +10,8 @@ an interrupted run resumes.
 
 ``--method hybrid`` runs the detector (``--detector``, default the shipped ``drake-bin``) on the
 source camera's RGB image first and builds the point cloud only from the depth pixels of its
-predicted region (grown by ``--margin-px``, between the bin's floor and rim); the antipodal
-search runs there, with the whole bin as recorded fallback (``n_region_fallbacks``). An
+predicted region (grown by ``--margin-px``, between the bin's floor and a little above its
+rim); the antipodal search runs there, with the whole bin as recorded fallback (``n_region_fallbacks``). An
 object no two-finger grasp can hold in its resting pose ends the episode as ``ungraspable``;
 one lying against a bin wall with no room for a finger beside it is tipped away from the wall
 with the closed fingertips first, then looked at again (``n_tips``). When none of a pick's

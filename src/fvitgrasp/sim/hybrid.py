@@ -5,7 +5,7 @@ practice :class:`fvitgrasp.inference.GraspDetector`, which the CLI builds and pa
 ``sim`` never imports torch) looks at the source camera's RGB image. Its best rectangle,
 grown by a margin (:func:`region_corners`), is the region whose depth pixels
 :class:`fvitgrasp.sim.proposers.HybridProposer` lifts into the world (between the bin's
-floor and rim) and searches for antipodal grasps; with too few points there it searches the
+floor and a little above its rim) and searches for antipodal grasps; with too few points there it searches the
 whole bin instead.
 
 Process order matters: load the detector (import torch / torchvision) *before* the first
@@ -48,7 +48,7 @@ class HybridSettings:
     cloud points in the region than this -> fall back to the whole cloud; ``n_rects``: how
     many of the predictor's rectangles (best first) make the region (their union);
     ``column``: the region reaches down to the floor -- the world column under the grown
-    rectangle (lifted at the object's top), between the bin's floor and rim, projected back
+    rectangle (lifted at the object's top), between the bin's crop's floor and top, projected back
     into the image -- so that the object's sides below a detected top face are searched
     too (without them a standing box's grasp sees only its top edges: pads that slip, and
     the box's height unknown to the planner); False: the grown rectangle's pixels only.
