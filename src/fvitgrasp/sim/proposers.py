@@ -12,9 +12,10 @@ it is.
   heights bounded by the bin's floor and rim (the paper's Z bound; up to 5 cm above the rim,
   ``CloudSettings.above_rim``), downsampled and given normals; the antipodal search and its
   checks run on that small cloud. The bins' walls and floor the checks need come from the
-  scenario's geometry, not from discarded points. When the region holds too few points, or no feasible grasp, the whole bin is searched as the
-  geometric method does, and the proposal says so (``fallback``); when the region's
-  candidates all fail to plan, the episode asks the proposal to ``widen`` to the whole bin.
+  scenario's geometry, not from discarded points. When the region holds too few points, or
+  no feasible grasp, the whole bin is searched as the geometric method does, and the
+  proposal says so (``fallback``); when the region's candidates all fail to plan, the
+  episode asks the proposal to ``widen`` to the whole bin.
 
 The predictor is passed in (anything with ``predict(rgb) -> GraspRects``; in practice
 :class:`fvitgrasp.inference.GraspDetector`), so ``sim`` never imports torch. Load it *before*
