@@ -160,6 +160,29 @@ def test_the_column_region_reaches_the_side_below_a_detected_top():
     assert top[:, 0].max() < 0.2 - 0.02
 
 
+def test_the_column_stops_just_above_the_objects_top():
+    """With the look's object points in the view, the column under a region reaches 1 cm
+    above their highest point instead of the crop's top: a smaller image, fewer pixels to
+    lift, and the same cloud (nothing but air lies above the object)."""
+    from fvitgrasp.sim.perception import object_points
+
+    view, u_edge = _standing_box_view()
+    corners = np.array([[u_edge - 3, 220], [u_edge + 30, 220], [u_edge + 30, 260], [u_edge - 3, 260]], dtype=float)
+    fine = CloudSettings(voxel_size=1e-3)
+    tall, tall_fp = region_columns(view, [corners])
+    view.object_points_W = object_points(view)
+    top = float(view.object_points_W[:, 2].max())
+    assert top < view.crop_hi_W[2] - 0.05
+    low, low_fp = region_columns(view, [corners])
+    u_tall, _ = polygon_pixels(tall, 640, 480)
+    u_low, _ = polygon_pixels(low, 640, 480)
+    assert len(u_low) < len(u_tall)
+    np.testing.assert_allclose(low_fp[0], tall_fp[0])
+    p_tall, _, _ = view_cloud(view, fine, pixels=polygon_pixels(tall, 640, 480), footprints_xy=tall_fp)
+    p_low, _, _ = view_cloud(view, fine, pixels=polygon_pixels(low, 640, 480), footprints_xy=low_fp)
+    assert len(p_low) == len(p_tall) and np.allclose(np.sort(p_low[:, 2]), np.sort(p_tall[:, 2]))
+
+
 def test_region_pixels_are_clipped_to_the_image():
     corners = np.array([[-50, -50], [30, -50], [30, 10], [-50, 10]], dtype=float)
     u, v = polygon_pixels([corners], 640, 480)

@@ -208,9 +208,12 @@ def valid_depth(view: BinView, z: np.ndarray) -> np.ndarray:
     return np.isfinite(z) & (z > 0) & (z >= lo_d) & (z <= hi_d)
 
 
-def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25):
+def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25, above_object: float = 0.01):
     """Each image region (e.g. a grown grasp rectangle) as the image of the world column
-    under it, from the bin's floor to its rim (:func:`fvitgrasp.geometry.camera.column_polygon`).
+    under it, from the bin's floor up to ``above_object`` over the highest of the look's
+    object points (:attr:`BinView.object_points_W`; without them, the crop's top), at most
+    the crop's top (:func:`fvitgrasp.geometry.camera.column_polygon`). Nothing but air lies
+    above the object, and a lower column has a smaller image: fewer pixels to lift.
 
     The footprint is the region lifted at the ``top_quantile`` of its pixels' valid depths
     (the nearest quarter by default: the object's top, when the object fills a quarter of
@@ -219,6 +222,10 @@ def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25):
     ``footprints_xy`` is None (nothing to crop to).
     """
     H, W = view.depth.shape[:2]
+    top = float(view.crop_hi_W[2])
+    pts = view.object_points_W
+    if pts is not None and len(pts):
+        top = min(top, float(np.max(pts[:, 2])) + above_object)
     polygons, footprints = [], []
     for poly in polygons_uv:
         u, v = polygon_pixels([poly], W, H)
@@ -229,7 +236,7 @@ def region_columns(view: BinView, polygons_uv, top_quantile: float = 0.25):
             footprints.append(None)
             continue
         footprint, column = column_polygon(poly, float(np.quantile(z, top_quantile)), view.intrinsics,
-                                           view.X_WC, float(view.crop_lo_W[2]), float(view.crop_hi_W[2]))
+                                           view.X_WC, float(view.crop_lo_W[2]), top)
         polygons.append(column)
         footprints.append(footprint)
     return polygons, (None if any(f is None for f in footprints) else footprints)
