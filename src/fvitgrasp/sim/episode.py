@@ -282,7 +282,7 @@ class _Episode:
         rec, found = self.rec, proposal.found
         object_centre_W = self.object_centre_W
         rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
-        floor_z = _floor_z(self.scenario, source)
+        floor_z = self.scenario.bin(source).floor_z_W()
         q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
         reasons = []
         # a re-pick does not repeat a grasp that already failed to hold (unless nothing else is left)
@@ -465,7 +465,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         if len(points) < opts.min_object_points:
             where = "either bin" if attempt == 1 else source
             return ep.finish(_attempt_reason(attempt, f"no object seen in {where} ({len(points)} points)"), t_episode)
-        verdict = assess_graspability(points, WSG_50.pad_gap(), _floor_z(scenario, source))
+        verdict = assess_graspability(points, WSG_50.pad_gap(), scenario.bin(source).floor_z_W())
         rec.object_extents = {"min_width_m": round(verdict.min_width, 4), "max_width_m": round(verdict.max_width, 4),
                               "height_m": round(verdict.height, 4)}
         if not verdict.graspable:
@@ -548,11 +548,6 @@ def repeats_a_failure(X_WG: np.ndarray, failed: list, distance: float = 0.02, an
         if close and abs(float(np.asarray(X)[:3, 0] @ X_WG[:3, 0])) > np.cos(np.deg2rad(angle_deg)):
             return True
     return False
-
-
-def _floor_z(scenario: Scenario, bin_name: str) -> float:
-    spec = scenario.bin(bin_name)
-    return float(spec.X_WB()[2, 3] + spec.floor_height)
 
 
 def _attempt_reason(attempt: int, reason: str) -> str:

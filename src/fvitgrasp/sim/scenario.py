@@ -66,6 +66,10 @@ class BinSpec:
     def X_WB(self) -> np.ndarray:
         return self.pose.matrix()
 
+    def floor_z_W(self) -> float:
+        """World height of the top of the bin's floor, where a resting object stands."""
+        return float(self.X_WB()[2, 3] + self.floor_height)
+
 
 @dataclass
 class CameraSpec:

@@ -305,8 +305,7 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
         return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
     found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker, settings=LABEL_SEARCH)
-    verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(),
-                                  float(scenario.bins[0].X_WB()[2, 3] + scenario.bins[0].floor_height))
+    verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(), scenario.bins[0].floor_z_W())
     # an episode ends such a scene as "ungraspable" before any detector looks at it
     info["graspable"] = bool(verdict.graspable)
     g = found.grasps

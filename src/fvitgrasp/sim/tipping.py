@@ -156,7 +156,7 @@ def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None =
     gap, d, name = wall
     d = np.array([d[0], d[1], 0.0]) / np.hypot(d[0], d[1])
     t = np.cross([0.0, 0.0, 1.0], d)
-    floor_z = float(spec.X_WB()[2, 3] + spec.floor_height)
+    floor_z = spec.floor_z_W()
     edge = float((pts @ d).max())
     under = pts[np.abs(pts @ d - (edge - s.inset)) < 0.006]
     if len(under) == 0:
