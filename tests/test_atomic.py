@@ -62,3 +62,25 @@ def test_a_second_simulate_into_a_busy_folder_is_refused_in_one_line(tmp_path, c
         held.close()
     err = capsys.readouterr().err
     assert "is in use by fvitgrasp simulate (pid" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("command", ["simulate", "compare"])
+def test_a_run_that_fails_frees_its_folder_while_its_error_is_still_held(tmp_path, command):
+    """The lock is released when the run ends with an error, not when the garbage collector
+    gets to the failed call's frame: a traceback kept by a caller (a test's ``pytest.raises``,
+    a notebook's last error) keeps that frame and its locals alive."""
+    import json
+
+    from fvitgrasp.atomic import lock_folder
+    from fvitgrasp.cli.main import build_parser
+
+    out = tmp_path / "run"
+    out.mkdir()
+    # episodes run with other settings are there: the run refuses them after taking the lock
+    (out / "settings_geometric.json").write_text(json.dumps({"method": "geometric", "drop": "elsewhere"}))
+    args = build_parser().parse_args([command, "--trials", "2", "--out", str(out)]
+                                     + (["--method", "geometric"] if command == "simulate" else []))
+    with pytest.raises(ValueError, match="other settings") as failed:
+        args.func(args)
+    assert failed.value is not None  # the error, and the frame it holds, are still alive here
+    lock_folder(out, "simulate").close()

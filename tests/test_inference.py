@@ -161,6 +161,61 @@ def test_a_detector_that_cannot_compile_warns_and_runs_uncompiled(monkeypatch):
     assert det.predict(np.zeros((240, 320, 3), dtype=np.uint8)).array.shape == (1, 5)
 
 
+def test_onnxruntime_detector_predicts_what_the_fast_one_does():
+    torch.manual_seed(0)
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    fast = GraspDetector(model, "rect_cossin", 64, 200)
+    det = GraspDetector(model, "rect_cossin", 64, 200, dtype="bf16")
+    assert det.accelerate("onnxruntime") == "onnxruntime" == det.backend
+    assert det.dtype == "fp32" and det.setup_s > 0  # ONNX Runtime computes in float32
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (240, 320, 3), dtype=np.uint8) for _ in range(3)]
+    for a, b in zip(fast.predict_batch(images), det.predict_batch(images)):  # a batch of 3: dynamic axis
+        assert np.abs(a.array - b.array).max() < 1e-3, (a, b)
+
+
+def test_auto_backend_keeps_the_fastest_it_measured(monkeypatch):
+    import fvitgrasp.inference as inference
+    import fvitgrasp.models.fast as fast_module
+
+    model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
+    monkeypatch.setattr(inference, "auto_backends", lambda device: ("fast", "onnxruntime"))
+    for ort_ms, expected in ((5.0, "onnxruntime"), (50.0, "fast")):
+        monkeypatch.setattr(inference, "_median_ms", lambda fn, x, rounds, ort_ms=ort_ms:
+                            ort_ms if isinstance(fn, fast_module.OnnxRuntimeForward) else 20.0)
+        det = GraspDetector(model, "rect_cossin", 64, 200)
+        assert det.accelerate("auto") == expected == det.backend
+        assert det.backend_ms == {"fast": 20.0, "onnxruntime": ort_ms}
+        assert det.predict(np.zeros((240, 320, 3), dtype=np.uint8)).array.shape == (1, 5)
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("onnxruntime is not installed")
+
+    monkeypatch.setattr(fast_module, "onnxruntime_for_inference", fail)
+    det = GraspDetector(model, "rect_cossin", 64, 200)
+    assert det.accelerate("auto") == "fast"  # what cannot run is skipped, and said why
+    assert det.backend_ms["onnxruntime"] == "unavailable: onnxruntime is not installed"
+    with pytest.raises(RuntimeError, match="not installed"):  # asked for by name: an error
+        det.accelerate("onnxruntime")
+    with pytest.raises(ValueError, match="backend must be one of fast, compile, onnxruntime, auto"):
+        det.accelerate("tensorrt")
+    with pytest.raises(ValueError, match="fast=True"):
+        GraspDetector(model, "rect_cossin", 64, 200, fast=False).accelerate("fast")
+
+
+def test_auto_tries_torch_compile_only_where_it_pays(monkeypatch):
+    import fvitgrasp.inference as inference
+
+    monkeypatch.setattr(inference, "native_bf16", lambda device: False)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
+    assert inference.auto_backends(torch.device("cpu")) == ("fast", "onnxruntime")
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    assert "compile" in inference.auto_backends(torch.device("cpu"))
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
+    monkeypatch.setattr(inference, "native_bf16", lambda device: True)
+    assert "compile" in inference.auto_backends(torch.device("cpu"))
+
+
 def test_checkpoint_without_crop_uses_the_short_side(tmp_path):
     model = create_model("fvit_grasp_tiny", head_type="rect", img_size=64)
     path = save_checkpoint(tmp_path / "m.safetensors", model, {})

@@ -89,6 +89,37 @@ def resolve_dtype(dtype: str, device: torch.device) -> str:
     return dtype
 
 
+ACCELERATIONS = ("fast", "compile", "onnxruntime", "auto")
+
+
+def auto_backends(device: torch.device) -> tuple[str, ...]:
+    """The backends :meth:`GraspDetector.accelerate` times for ``"auto"`` on ``device``.
+
+    ``torch.compile`` only where it can win: a GPU, or a CPU with native bf16 or AVX-512.
+    On an AVX2-only 2-core CPU (AMD EPYC) it took 77-127 s to compile the shipped zoom stage,
+    which then ran 41 ms per image against ONNX Runtime's 36 ms (the fast copy: 56 ms;
+    docs/models.md), so there it is not tried."""
+    names = ["fast", "onnxruntime"]
+    if device.type != "cpu" or native_bf16(device) or torch.backends.cpu.get_cpu_capability().startswith("AVX512"):
+        names.append("compile")
+    return tuple(names)
+
+
+@torch.no_grad()
+def _median_ms(forward, example: torch.Tensor, rounds: int) -> float:
+    for _ in range(3):
+        forward(example)
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        out = forward(example)
+        if example.device.type == "cuda":
+            torch.cuda.synchronize(example.device)
+        times.append(time.perf_counter() - t0)
+        del out
+    return float(np.median(times) * 1e3)
+
+
 class GraspDetector:
     """A trained grasp model plus the input geometry it was trained with.
 
@@ -162,6 +193,7 @@ class GraspDetector:
         self._forward = optimize_for_inference(self.model, self._torch_dtype) if self.fast else self.model
         self.backend = "fast" if self.fast else "eager"
         self.setup_s = 0.0
+        self.backend_ms: dict[str, float | str] = {}  # what accelerate("auto") measured (ms) or why not
         if compile:
             t0 = time.perf_counter()
             self._compile()
@@ -174,20 +206,80 @@ class GraspDetector:
         """Whether this detector is a zoom model (crops about a given centre)."""
         return self.crop_centre == "grasp"
 
+    def _example(self) -> torch.Tensor:
+        # made as predict_batch makes its inputs (same strides), so a compiled graph's
+        # guards hold and nothing compiles again on the first real image
+        blank = np.zeros((self.img_size, self.img_size, 3), dtype=np.uint8)
+        return warp_to_tensor([blank], [np.eye(3)], self.img_size).to(self.device)
+
+    def _make_forward(self, backend: str, example: torch.Tensor):
+        """The forward of ``backend`` (one of :data:`ACCELERATIONS` but ``auto``) for this
+        detector's model and dtype, ready for ``example``'s shape; ``RuntimeError`` when it
+        cannot run here."""
+        from fvitgrasp.models.fast import compile_for_inference, onnxruntime_for_inference, optimize_for_inference
+
+        if backend == "fast":
+            return optimize_for_inference(self.model, self._torch_dtype)
+        if backend == "compile":
+            return compile_for_inference(self.model, example, self._torch_dtype)
+        return onnxruntime_for_inference(self.model, example, cuda=self.device.type == "cuda")
+
     def _compile(self) -> None:
         import warnings
 
-        from fvitgrasp.models.fast import compile_for_inference
-
-        # made as predict_batch makes its inputs (same strides), so the compiled graph's
-        # guards hold and nothing compiles again on the first real image
-        blank = np.zeros((self.img_size, self.img_size, 3), dtype=np.uint8)
-        example = warp_to_tensor([blank], [np.eye(3)], self.img_size).to(self.device)
         try:
-            self._forward = compile_for_inference(self.model, example, self._torch_dtype)
+            self._forward = self._make_forward("compile", self._example())
             self.backend = "compile"
         except RuntimeError as exc:
             warnings.warn(f"GraspDetector: {exc}; running the uncompiled fast model instead", stacklevel=3)
+
+    def accelerate(self, backend: str = "auto", rounds: int = 10) -> str:
+        """Run this detector (and its refiner) on ``backend`` from now on, and return it.
+
+        ``"fast"``: the fast torch copy (the default after loading); ``"compile"``: that copy
+        compiled by ``torch.compile`` (15-130 s once on a 2-core CPU); ``"onnxruntime"``: it
+        exported to ONNX and run by ONNX Runtime, float32 (a few seconds to export);
+        ``"auto"``: each of :func:`auto_backends` is built and timed on one image
+        (``rounds`` forwards after 3 untimed ones, median), and the fastest is kept. What
+        was measured is left in :attr:`backend_ms` (ms, or why a backend could not run).
+        Which wins depends on the CPU: the shipped zoom stage ran 36 ms on ONNX Runtime,
+        41 ms compiled and 56 ms fast on an AVX2-only 2-core AMD EPYC, while on a 2-core
+        Intel CPU with AMX the compiled bf16 copy took ~9 ms, half ONNX Runtime's time
+        (docs/models.md). ONNX Runtime computes in float32 whatever ``dtype`` was asked:
+        :attr:`dtype` then says ``"fp32"``. A named backend that cannot run raises
+        ``RuntimeError`` saying why; ``"auto"`` skips it."""
+        if backend not in ACCELERATIONS:
+            raise ValueError(f"backend must be one of {', '.join(ACCELERATIONS)}, found {backend!r}")
+        if not self.fast:
+            raise ValueError("accelerate runs the fast copy: load the detector with fast=True")
+        if rounds < 1:
+            raise ValueError(f"rounds must be >= 1, found {rounds}")
+        t0 = time.perf_counter()
+        example = self._example()
+        names = auto_backends(self.device) if backend == "auto" else (backend,)
+        built, measured = {}, {}
+        for name in names:
+            try:
+                built[name] = self._make_forward(name, example)
+            except RuntimeError as exc:
+                if backend != "auto":
+                    raise
+                measured[name] = f"unavailable: {exc}"
+                continue
+            if len(names) > 1:
+                measured[name] = round(_median_ms(built[name], example, rounds), 2)
+        if not built:
+            raise RuntimeError(f"no backend of {names} runs here: {measured}")
+        timed = {k: v for k, v in measured.items() if isinstance(v, float)}
+        best = min(timed, key=timed.get) if timed else next(iter(built))
+        self._forward, self.backend, self.backend_ms = built[best], best, measured
+        if best == "onnxruntime":
+            self.dtype, self._torch_dtype = "fp32", torch.float32
+        self.setup_s += time.perf_counter() - t0
+        if self.refiner is not None:
+            self.refiner.accelerate(backend, rounds)
+            self.setup_s += self.refiner.setup_s
+        return best
 
     @classmethod
     def from_pretrained(cls, name: str, device: str | torch.device = "cpu", fast: bool = True,

@@ -72,9 +72,12 @@ def test_compare_two_scenes_writes_both_tables_on_identical_seeds(drake_models, 
     for m in ("geometric", "hybrid"):
         assert report[m]["n_episodes"] == 2 and "success_rate_graspable" in report[m] and "n_graspable" in report[m]
     assert all(r["t_detector_s"] > 0 for r in episodes if r["method"] == "hybrid")
-    # the detector is compiled once, before the first episode, and the report says so
-    assert report["detector"]["name"] == "drake-bin" and report["detector"]["backend"] in ("compile", "fast")
-    assert report["detector"]["backend"] != "compile" or report["detector"]["compile_s"] > 0
+    # the detector's backend is chosen once, before the first episode (--detector-backend auto:
+    # the fastest of those timed on one image), and the report says so
+    det = report["detector"]
+    assert det["name"] == "drake-bin" and det["backend"] in ("compile", "fast", "onnxruntime")
+    timed = {k: v for k, v in det["backend_ms"].items() if isinstance(v, float)}
+    assert len(timed) >= 2 and det["backend"] == min(timed, key=timed.get) and det["setup_s"] > 0
     assert all(r["t_first_render_s"] > 0 for r in episodes)
     table = (out / "compare.md").read_text()
     assert table.startswith("| per episode (mean) | geometric | hybrid |") and "start to plan" in table

@@ -25,9 +25,7 @@ Each backend turns ``(model, dtype, device, example batch)`` into a plain callab
 
 from __future__ import annotations
 
-import io
 import time
-import warnings
 from dataclasses import dataclass
 from typing import Callable
 
@@ -116,39 +114,10 @@ def _compiled(model: nn.Module, dtype: torch.dtype, device: torch.device, exampl
 
 
 def _onnxruntime(model: nn.Module, device: torch.device, example: torch.Tensor, threads: int | None):
+    from fvitgrasp.models.fast import onnxruntime_for_inference
+
     try:
-        import onnxruntime as ort
-    except ImportError as exc:
-        raise BackendUnavailable("onnxruntime is not installed") from exc
-    providers = ["CPUExecutionProvider"]
-    if device.type == "cuda":
-        if "CUDAExecutionProvider" not in ort.get_available_providers():
-            raise BackendUnavailable("onnxruntime has no CUDAExecutionProvider here (install onnxruntime-gpu)")
-        providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
-    fast = optimize_for_inference(model, dtype=torch.float32).to("cpu")  # a copy; model untouched
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            torch.onnx.export(
-                fast, (example.detach().to("cpu", torch.float32),), buf, opset_version=17,
-                dynamo=False, input_names=["image"], output_names=["grasp"],
-            )
-        except Exception as exc:
-            raise BackendUnavailable(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") from exc
-    options = ort.SessionOptions()
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    # ONNX Runtime's idle threads spin by default: interleaved with the torch rows, they took
-    # the cores from torch's threads (compile bf16 27 instead of 9 ms per image on 2 cores)
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    if threads:
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-    session = ort.InferenceSession(buf.getvalue(), options, providers=providers)
-
-    def fn(x: torch.Tensor, _s=session, _dev=device) -> torch.Tensor:
-        y = _s.run(None, {"image": x.detach().to("cpu", torch.float32).numpy()})[0]
-        return torch.from_numpy(y).to(_dev)
-
-    fn.session = session  # its options are what the benchmark ran with
-    return fn, f"onnx {len(buf.getvalue()) / 1e6:.0f} MB, {providers[0]}"
+        fn = onnxruntime_for_inference(model, example, threads, cuda=device.type == "cuda")
+    except RuntimeError as exc:
+        raise BackendUnavailable(str(exc)) from exc
+    return fn, f"onnx {fn.size_mb:.0f} MB, {fn.provider}"

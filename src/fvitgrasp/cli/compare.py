@@ -86,54 +86,55 @@ def handle(args: argparse.Namespace) -> int:
     from fvitgrasp.atomic import lock_folder
 
     out: Path = args.out
-    lock = lock_folder(out, "compare")  # noqa: F841 -- held until this function returns
-    episodes_path = out / "episodes.json"
-    settings = {method: run_settings(args, method) for method in METHODS}
-    for method in METHODS:  # checked before the detector loads and compiles, recorded once it did
-        check_settings(out, settings[method], episodes_path)
-    proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
-    for method in METHODS:
-        record_settings(out, settings[method])
+    with lock_folder(out, "compare"):  # released when the run ends, however it ends
+        episodes_path = out / "episodes.json"
+        settings = {method: run_settings(args, method) for method in METHODS}
+        for method in METHODS:  # checked before the detector loads and compiles, recorded once it did
+            check_settings(out, settings[method], episodes_path)
+        proposers = {"hybrid": _proposer(args, "hybrid"), "geometric": GeometricProposer()}  # torch before VTK
+        for method in METHODS:
+            record_settings(out, settings[method])
 
-    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
-    plan = trial_plan(objects, args.trials, args.seed)
-    records = _load_done(episodes_path)
-    done = {(r["object"], r["seed"], r["method"]) for r in records}
-    todo = [(i, m) for i, (o, s) in enumerate(plan) for m in (METHODS if i % 2 == 0 else METHODS[::-1])
-            if (o, s, m) not in done]
-    if len(todo) < 2 * len(plan):
-        print(f"resuming: {2 * len(plan) - len(todo)} of {2 * len(plan)} episodes already in {episodes_path}")
-    tools: dict = {}
-    bar = tqdm(todo, desc="episodes", unit="ep")
-    for i, method in bar:
-        name, seed = plan[i]
-        scenario = _scenario(args, name, seed)
-        layout = _layout_key(scenario)
-        if layout not in tools:
-            tools[layout] = EpisodeTools(scenario)
-        rec = run_episode(scenario, proposers[method], tools=tools[layout], options=EpisodeOptions()).to_dict()
-        records.append(rec)
-        write_json(episodes_path, records)
-        bar.set_postfix_str(f"{name} seed {seed} {method}: {'ok' if rec['success'] else 'fail'}")
-    wanted = set(plan)
-    selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
-    report = compare_report(selected)
-    det = proposers["hybrid"].predictor
-    zoom_only = proposers["hybrid"].settings.zoom_on_object and getattr(det, "zooms", False)
-    running = det.zoom_stage if zoom_only else det  # the stage the episodes ran (its backend)
-    report["detector"] = {"name": args.detector, "backend": getattr(running, "backend", None),
-                          "dtype": getattr(det, "dtype", None),
-                          "refiner": None if getattr(det, "refiner", None) is None else
-                          str(resolve_refiner(args.detector, args.detector_refiner)),
-                          "refiner_backend": getattr(getattr(det, "refiner", None), "backend", None),
-                          "zoom_centre": args.zoom_centre if getattr(det, "zooms", False) else None,
-                          "compile_s": round(getattr(det, "setup_s", 0.0), 2)}
-    write_json(out / "compare.json", report)
-    write_bytes_atomic(out / "compare.md", markdown_table(report) + "\n")
-    plot_compare(out / "compare.png", report, selected)
-    print(markdown_table(report))
-    print(f"wrote {out / 'compare.json'}, {out / 'compare.md'}, {out / 'compare.png'}")
-    return 0
+        from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, write_json
+        plan = trial_plan(objects, args.trials, args.seed)
+        records = _load_done(episodes_path)
+        done = {(r["object"], r["seed"], r["method"]) for r in records}
+        todo = [(i, m) for i, (o, s) in enumerate(plan) for m in (METHODS if i % 2 == 0 else METHODS[::-1])
+                if (o, s, m) not in done]
+        if len(todo) < 2 * len(plan):
+            print(f"resuming: {2 * len(plan) - len(todo)} of {2 * len(plan)} episodes already in {episodes_path}")
+        tools: dict = {}
+        bar = tqdm(todo, desc="episodes", unit="ep")
+        for i, method in bar:
+            name, seed = plan[i]
+            scenario = _scenario(args, name, seed)
+            layout = _layout_key(scenario)
+            if layout not in tools:
+                tools[layout] = EpisodeTools(scenario)
+            rec = run_episode(scenario, proposers[method], tools=tools[layout], options=EpisodeOptions()).to_dict()
+            records.append(rec)
+            write_json(episodes_path, records)
+            bar.set_postfix_str(f"{name} seed {seed} {method}: {'ok' if rec['success'] else 'fail'}")
+        wanted = set(plan)
+        selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
+        report = compare_report(selected)
+        det = proposers["hybrid"].predictor
+        zoom_only = proposers["hybrid"].settings.zoom_on_object and getattr(det, "zooms", False)
+        running = det.zoom_stage if zoom_only else det  # the stage the episodes ran (its backend)
+        report["detector"] = {"name": args.detector, "backend": getattr(running, "backend", None),
+                              "dtype": getattr(running, "dtype", None),
+                              "backend_ms": dict(getattr(running, "backend_ms", {}) or {}),
+                              "refiner": None if getattr(det, "refiner", None) is None else
+                              str(resolve_refiner(args.detector, args.detector_refiner)),
+                              "refiner_backend": getattr(getattr(det, "refiner", None), "backend", None),
+                              "zoom_centre": args.zoom_centre if getattr(det, "zooms", False) else None,
+                              "setup_s": round(getattr(det, "setup_s", 0.0), 2)}
+        write_json(out / "compare.json", report)
+        write_bytes_atomic(out / "compare.md", markdown_table(report) + "\n")
+        plot_compare(out / "compare.png", report, selected)
+        print(markdown_table(report))
+        print(f"wrote {out / 'compare.json'}, {out / 'compare.md'}, {out / 'compare.png'}")
+        return 0
 
 
 STOPPING_RULE = ("both methods: antipodal seeds at one density on the searched cloud (0.12 per point, 30 to "
@@ -225,10 +226,14 @@ def markdown_table(report: dict) -> str:
                        if det.get("refiner") else "")
         elif det.get("zoom_centre") == "first-stage":
             refined += ", about the first stage's prediction"
+        timed = {k: v for k, v in (det.get("backend_ms") or {}).items() if isinstance(v, (int, float))}
+        chosen = (" (chosen as the fastest on one image: " + ", ".join(f"{k} {v:.1f} ms" for k, v in timed.items())
+                  + ")") if len(timed) > 1 else ""
+        setup = det.get("setup_s", det.get("compile_s", 0.0))
         lines.append(f"Detector {det['name']}{refined}, run {det['backend']}"
-                     + (f" in {det['dtype']}" if det.get("dtype") else "")
-                     + (f" (compiled once before the first episode, {det['compile_s']:.1f} s, not in any episode)."
-                        if det["backend"] == "compile" else "."))
+                     + (f" in {det['dtype']}" if det.get("dtype") else "") + chosen
+                     + (f", prepared once before the first episode ({setup:.1f} s, not in any episode)."
+                        if setup else "."))
     return "\n".join(lines)
 
 

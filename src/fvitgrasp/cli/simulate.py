@@ -49,11 +49,14 @@ def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | N
                    help="hybrid: grasp detector, a checkpoint from fvitgrasp train or a shipped name "
                         "(default: drake-bin, the detector trained on this station's scenes)")
     p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
-    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=True,
-                   help="hybrid: torch.compile the detector once, before the first episode (the stages "
-                        "that run: with --zoom-centre object the zoom stage, ~15-20 s on a 2-core CPU; "
-                        "both stages ~25-35 s; not timed in any episode; then ~1.5x faster per image, "
-                        "same outputs); --no-detector-compile skips it (default: compile)")
+    p.add_argument("--detector-backend", choices=("auto", "fast", "compile", "onnxruntime"), default="auto",
+                   help="hybrid: how the detector runs, chosen once before the first episode and not "
+                        "timed in any: auto builds the candidates this machine suits (the fast torch copy, "
+                        "ONNX Runtime, and torch.compile where it pays: a GPU, or a CPU with native bf16 or "
+                        "AVX-512), times each on one image and keeps the fastest (a few seconds; with "
+                        "torch.compile 15-130 s on 2 cores); or name one (default auto)")
+    p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=None,
+                   help="hybrid: the same as --detector-backend compile (--no-detector-compile: fast)")
     p.add_argument("--detector-dtype", choices=("fp32", "bf16", "auto"), default="auto",
                    help="hybrid: the detector's arithmetic; auto is bf16 where the device computes it "
                         "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32 (default auto)")
@@ -205,63 +208,63 @@ def handle(args) -> int:
     from fvitgrasp.atomic import lock_folder
 
     out: Path = args.out
-    lock = lock_folder(out, "simulate")  # noqa: F841 -- held until this function returns
-    episodes_path, summary_path = out / "episodes.json", out / "summary.json"
-    settings = run_settings(args, args.method)
-    # checked before the detector loads and compiles (~20 s), recorded once it did
-    check_settings(out, settings, episodes_path)
-    proposer = _proposer(args)
-    record_settings(out, settings)
+    with lock_folder(out, "simulate"):  # released when the run ends, however it ends
+        episodes_path, summary_path = out / "episodes.json", out / "summary.json"
+        settings = run_settings(args, args.method)
+        # checked before the detector loads and compiles (~20 s), recorded once it did
+        check_settings(out, settings, episodes_path)
+        proposer = _proposer(args)
+        record_settings(out, settings)
 
-    from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
+        from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode, summarize, write_json
 
-    file_object, file_seed = _scenario_file_choice(args)
-    if not args.trials:
-        name = args.object or file_object or "006_mustard_bottle"
-        seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 0)
-        scenario = _scenario(args, name, seed)
-        scenario.to_yaml(out / "scenario.yaml")
-        opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
-        rec = run_episode(scenario, proposer, options=opts).to_dict()
-        records = [r for r in _load_done(episodes_path)
-                   if (r["object"], r["seed"], r["method"]) != (rec["object"], rec["seed"], rec["method"])]
-        records.append(rec)
-        write_json(episodes_path, records)
-        write_json(summary_path, summarize(records))
-        write_json(out / f"summary_{proposer.name}.json", summarize([r for r in records if r["method"] == proposer.name]))
-        _print_episode(rec)
-        print(f"wrote {episodes_path}, {summary_path}" + (f" and {len(rec['pictures'])} pictures" if rec["pictures"] else ""))
+        file_object, file_seed = _scenario_file_choice(args)
+        if not args.trials:
+            name = args.object or file_object or "006_mustard_bottle"
+            seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 0)
+            scenario = _scenario(args, name, seed)
+            scenario.to_yaml(out / "scenario.yaml")
+            opts = EpisodeOptions(out_dir=out, pictures=not args.no_pictures, meshcat_html=not args.no_meshcat)
+            rec = run_episode(scenario, proposer, options=opts).to_dict()
+            records = [r for r in _load_done(episodes_path)
+                       if (r["object"], r["seed"], r["method"]) != (rec["object"], rec["seed"], rec["method"])]
+            records.append(rec)
+            write_json(episodes_path, records)
+            write_json(summary_path, summarize(records))
+            write_json(out / f"summary_{proposer.name}.json", summarize([r for r in records if r["method"] == proposer.name]))
+            _print_episode(rec)
+            print(f"wrote {episodes_path}, {summary_path}" + (f" and {len(rec['pictures'])} pictures" if rec["pictures"] else ""))
+            return 0
+
+        from tqdm import tqdm
+
+        plan = trial_plan(objects, args.trials, args.seed if args.seed is not None else 0)
+        records = _load_done(episodes_path)
+        done = {(r["object"], r["seed"], r["method"]) for r in records}
+        todo = [(o, s) for o, s in plan if (o, s, proposer.name) not in done]
+        if len(todo) < len(plan):
+            print(f"resuming: {len(plan) - len(todo)} of {len(plan)} episodes already in {episodes_path}")
+        tools = {}
+        bar = tqdm(todo, desc="episodes", unit="ep")
+        for name, seed in bar:
+            scenario = _scenario(args, name, seed)
+            layout = _layout_key(scenario)
+            if layout not in tools:
+                tools[layout] = EpisodeTools(scenario)
+            opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures)
+            rec = run_episode(scenario, proposer, tools=tools[layout], options=opts).to_dict()
+            records.append(rec)
+            write_json(episodes_path, records)
+            ok = sum(r["success"] for r in records)
+            bar.set_postfix_str(f"{ok}/{len(records)} ok")
+        selected = [r for r in records if (r["object"], r["seed"]) in set(plan) and r["method"] == proposer.name]
+        summary = summarize(selected)
+        write_json(summary_path, summary)
+        write_json(out / f"summary_{proposer.name}.json", summary)
+        _plot_summary(out / "summary.png", summary, selected)
+        _print_summary(summary)
+        print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
         return 0
-
-    from tqdm import tqdm
-
-    plan = trial_plan(objects, args.trials, args.seed if args.seed is not None else 0)
-    records = _load_done(episodes_path)
-    done = {(r["object"], r["seed"], r["method"]) for r in records}
-    todo = [(o, s) for o, s in plan if (o, s, proposer.name) not in done]
-    if len(todo) < len(plan):
-        print(f"resuming: {len(plan) - len(todo)} of {len(plan)} episodes already in {episodes_path}")
-    tools = {}
-    bar = tqdm(todo, desc="episodes", unit="ep")
-    for name, seed in bar:
-        scenario = _scenario(args, name, seed)
-        layout = _layout_key(scenario)
-        if layout not in tools:
-            tools[layout] = EpisodeTools(scenario)
-        opts = EpisodeOptions(out_dir=out if args.pictures else None, pictures=args.pictures)
-        rec = run_episode(scenario, proposer, tools=tools[layout], options=opts).to_dict()
-        records.append(rec)
-        write_json(episodes_path, records)
-        ok = sum(r["success"] for r in records)
-        bar.set_postfix_str(f"{ok}/{len(records)} ok")
-    selected = [r for r in records if (r["object"], r["seed"]) in set(plan) and r["method"] == proposer.name]
-    summary = summarize(selected)
-    write_json(summary_path, summary)
-    write_json(out / f"summary_{proposer.name}.json", summary)
-    _plot_summary(out / "summary.png", summary, selected)
-    _print_summary(summary)
-    print(f"wrote {episodes_path}, {summary_path}, {out / 'summary.png'}")
-    return 0
 
 
 def parse_objects(text: str | None) -> list[str]:
@@ -362,10 +365,9 @@ def _generate(args, objects) -> int:
     from fvitgrasp.atomic import lock_folder
 
     # shards of one set may run at once (each has its own manifest); the same shard twice may not
-    lock = lock_folder(args.generate_dataset, "simulate --generate-dataset",  # noqa: F841
-                       f".fvitgrasp-{manifest_name(shard)}.lock")
-    manifest = generate_dataset(args.generate_dataset, args.n_scenes, config, first_scene=args.first_scene,
-                                workers=args.workers, shard=shard)
+    with lock_folder(args.generate_dataset, "simulate --generate-dataset", f".fvitgrasp-{manifest_name(shard)}.lock"):
+        manifest = generate_dataset(args.generate_dataset, args.n_scenes, config, first_scene=args.first_scene,
+                                    workers=args.workers, shard=shard)
     stems = [f"pcd{i:04d}" for i in range(args.first_scene, args.first_scene + args.n_scenes)]
     rows = [manifest["scenes"][s] for s in stems if s in manifest["scenes"]]
     written = [r for r in rows if "skipped" not in r]
@@ -412,28 +414,51 @@ def _proposer(args, method: str | None = None):
     from fvitgrasp.pretrained import resolve_refiner
 
     # the zoom stage alone about the object's centre: the first stage never runs, so only
-    # the zoom stage is compiled (half the compile time)
+    # the zoom stage is made fast (compiled, exported)
     zoom_only = args.zoom_centre == "object" and resolve_refiner(checkpoint, args.detector_refiner) is not None
-    compile_ = ("zoom" if zoom_only else True) if args.detector_compile else False
-    if compile_:
-        print(f"compiling the detector {args.detector}{' (its zoom stage)' if zoom_only else ''} "
-              "(torch.compile, once per process; --no-detector-compile skips it) ...", file=sys.stderr, flush=True)
-    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, compile=compile_,
-                                             dtype=args.detector_dtype,
+    backend = detector_backend(args)
+    detector = GraspDetector.from_checkpoint(checkpoint, device=args.detector_device, dtype=args.detector_dtype,
                                              refiner=args.detector_refiner)
+    stage = detector.zoom_stage if zoom_only else detector
+    if backend != "fast":
+        print(f"detector {args.detector}{' (its zoom stage)' if zoom_only else ''}: choosing how it runs "
+              f"(--detector-backend {backend}) ...", file=sys.stderr, flush=True)
+        stage.accelerate(backend)
+        detector.setup_s = stage.setup_s if zoom_only else detector.setup_s
     blank = np.zeros((480, 640, 3), dtype=np.uint8)
     detector.predict(blank, centre=(320.0, 240.0)) if zoom_only else detector.predict(blank)
-    if compile_ and zoom_only:
-        print(f"detector: zoom stage {detector.refiner.backend} {detector.refiner.dtype}, about the object's "
-              f"visible centre ({detector.setup_s:.1f} s to compile)", file=sys.stderr, flush=True)
-    elif compile_:
-        refined = "" if detector.refiner is None else f", refiner {detector.refiner.backend}"
-        print(f"detector: {detector.backend} {detector.dtype}{refined} ({detector.setup_s:.1f} s to compile)",
-              file=sys.stderr, flush=True)
+    print(f"detector: {describe_backend(stage)}{', zoom stage alone about the object' if zoom_only else ''} "
+          f"({stage.setup_s:.1f} s to prepare)", file=sys.stderr, flush=True)
     settings = HybridSettings(margin_px=args.margin_px, min_points=args.min_region_points,
                               zoom_on_object=args.zoom_centre == "object")
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
     return HybridProposer(detector, settings, search=search)
+
+
+def detector_backend(args) -> str:
+    """``--detector-backend``, or what the older ``--[no-]detector-compile`` asks for."""
+    if args.detector_compile is None:
+        return args.detector_backend
+    wanted = "compile" if args.detector_compile else "fast"
+    if args.detector_backend not in ("auto", wanted):
+        flag = "--detector-compile" if args.detector_compile else "--no-detector-compile"
+        raise ValueError(f"{flag} contradicts --detector-backend {args.detector_backend}; give one of them")
+    return wanted
+
+
+def describe_backend(detector) -> str:
+    """``"onnxruntime fp32 (measured: fast 61.2 ms, onnxruntime 43.1 ms)"``: what runs, and
+    what ``accelerate("auto")`` measured (each stage, with a refiner)."""
+    parts = []
+    for name, d in (("", detector), ("refiner ", getattr(detector, "refiner", None))):
+        if d is None:
+            continue
+        text = f"{name}{d.backend} {d.dtype}"
+        if d.backend_ms:
+            text += " (measured: " + ", ".join(f"{k} {v:.1f} ms" if isinstance(v, float) else f"{k} {v}"
+                                               for k, v in d.backend_ms.items()) + ")"
+        parts.append(text)
+    return "; ".join(parts)
 
 
 def _layout_key(scenario) -> str:

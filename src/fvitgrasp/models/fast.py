@@ -166,3 +166,68 @@ def compile_for_inference(model: nn.Module, example: torch.Tensor, dtype: torch.
             raise RuntimeError(f"torch.compile failed: {type(exc).__name__}: "
                                f"{str(exc).splitlines()[0][:200] if str(exc) else ''}") from exc
     return compiled
+
+
+class OnnxRuntimeForward:
+    """A grasp model exported to ONNX and run by ONNX Runtime: called like the torch module
+    (a float tensor batch in, a float32 tensor out, on the input's device), for the batch
+    shape it was exported with and any other (the batch axis is dynamic).
+
+    Made by :func:`onnxruntime_for_inference`. ``session`` is the ``InferenceSession`` (its
+    options are what runs); ``size_mb`` the exported model's size."""
+
+    def __init__(self, session, size_mb: float):
+        self.session = session
+        self.size_mb = size_mb
+        self.provider = session.get_providers()[0]
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.session.run(None, {"image": x.detach().to("cpu", torch.float32).contiguous().numpy()})[0]
+        return torch.from_numpy(y).to(x.device)
+
+
+def onnxruntime_for_inference(model: nn.Module, example: torch.Tensor, threads: int | None = None,
+                              cuda: bool = False) -> OnnxRuntimeForward:
+    """:func:`optimize_for_inference`'s float32 copy of ``model`` exported to ONNX (opset 17;
+    the deformable sampling as ``GridSample``) and loaded into an ONNX Runtime session, on
+    the CPU or (``cuda``) its CUDA execution provider. ``threads``: intra-op threads
+    (default ONNX Runtime's, one per core).
+
+    On an AVX2-only 2-core CPU (AMD EPYC) the shipped zoom stage ran 36 ms per image here,
+    against 41 ms compiled and 56 ms for the fast torch copy; on a CPU with native bf16
+    (AMX) the compiled bf16 copy is twice as fast as this (docs/models.md).
+    The session's idle threads do not spin: spinning, they took the cores from torch's own
+    threads in the same process (a compiled bf16 forward 27 instead of 9 ms on 2 cores).
+    Raises ``RuntimeError`` saying why when ONNX Runtime is missing, has no CUDA provider,
+    or the export fails."""
+    import io
+    import warnings
+
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise RuntimeError("onnxruntime is not installed") from exc
+    providers = ["CPUExecutionProvider"]
+    if cuda:
+        if "CUDAExecutionProvider" not in ort.get_available_providers():
+            raise RuntimeError("onnxruntime has no CUDAExecutionProvider here (install onnxruntime-gpu)")
+        providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    fast = optimize_for_inference(model, dtype=torch.float32).to("cpu")
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            torch.onnx.export(fast, (example.detach().to("cpu", torch.float32),), buf, opset_version=17,
+                              dynamo=False, input_names=["image"], output_names=["grasp"],
+                              dynamic_axes={"image": {0: "batch"}, "grasp": {0: "batch"}})
+        except Exception as exc:
+            raise RuntimeError(f"ONNX export failed: {type(exc).__name__}: "
+                               f"{str(exc).splitlines()[0][:200] if str(exc) else ''}") from exc
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    if threads:
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+    session = ort.InferenceSession(buf.getvalue(), options, providers=providers)
+    return OnnxRuntimeForward(session, len(buf.getvalue()) / 1e6)

@@ -262,141 +262,141 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
     from fvitgrasp.atomic import lock_folder
 
     out_dir = config.out_dir
-    lock = lock_folder(out_dir, "train")  # noqa: F841 -- held while this run trains
-    resume_path = find_resume_checkpoint(out_dir, config.resume)
-    if config.resume == "auto" and resume_path is None:
-        print(f"fvitgrasp train: nothing to resume in {out_dir / 'lightning'}; starting fresh")
-    elif config.resume is None and any((out_dir / "lightning" / n).is_file() for n in ("last.ckpt", "on_exception.ckpt")):
-        if not overwrite:
-            raise ValueError(f"{out_dir} already holds a run; pass --resume to continue it or --overwrite "
-                             "to start a fresh one over it")
-        warnings.warn(f"{out_dir}: --overwrite: starting a fresh run over the one there", stacklevel=2)
-    if resume_path is not None:
-        check_resume_settings(out_dir, config)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    L.seed_everything(config.seed, workers=True, verbose=False)
+    with lock_folder(out_dir, "train"):  # released when the run ends, however it ends
+        resume_path = find_resume_checkpoint(out_dir, config.resume)
+        if config.resume == "auto" and resume_path is None:
+            print(f"fvitgrasp train: nothing to resume in {out_dir / 'lightning'}; starting fresh")
+        elif config.resume is None and any((out_dir / "lightning" / n).is_file() for n in ("last.ckpt", "on_exception.ckpt")):
+            if not overwrite:
+                raise ValueError(f"{out_dir} already holds a run; pass --resume to continue it or --overwrite "
+                                 "to start a fresh one over it")
+            warnings.warn(f"{out_dir}: --overwrite: starting a fresh run over the one there", stacklevel=2)
+        if resume_path is not None:
+            check_resume_settings(out_dir, config)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        L.seed_everything(config.seed, workers=True, verbose=False)
 
-    cornell = CornellDataset(config.dataset, object_ids_path=config.object_ids)
-    train_idx, test_idx = split_indices(
-        cornell, config.split, config.fold, config.folds, config.split_seed
-    )
-    if config.skip_ungraspable:
-        train_idx = drop_ungraspable(cornell, train_idx)
-    # The test fold is never seen here: validation (and so best.safetensors) uses a part
-    # carved out of the training folds.
-    fit_idx, val_idx = validation_split(
-        cornell, train_idx, config.split, config.val_fraction, config.split_seed
-    )
-    geometry = InputGeometry(config.img_size, config.crop_size, config.crop_centre)
-    train_set = GraspTrainingSet(
-        cornell, fit_idx, geometry, config.head, config.augment, config.positive, cache_images
-    )
-    train_loader = make_loader(train_set, config.batch_size, train=True,
-                               num_workers=config.num_workers, seed=config.seed)
-    val_loader = None
-    if len(val_idx):
-        val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images,
-                                     centre_offset_px=config.augment.max_translation_px
-                                     if config.augment.enabled else 0.0)
-        val_loader = make_loader(val_set, config.batch_size, train=False,
-                                 num_workers=config.num_workers, seed=config.seed)
+        cornell = CornellDataset(config.dataset, object_ids_path=config.object_ids)
+        train_idx, test_idx = split_indices(
+            cornell, config.split, config.fold, config.folds, config.split_seed
+        )
+        if config.skip_ungraspable:
+            train_idx = drop_ungraspable(cornell, train_idx)
+        # The test fold is never seen here: validation (and so best.safetensors) uses a part
+        # carved out of the training folds.
+        fit_idx, val_idx = validation_split(
+            cornell, train_idx, config.split, config.val_fraction, config.split_seed
+        )
+        geometry = InputGeometry(config.img_size, config.crop_size, config.crop_centre)
+        train_set = GraspTrainingSet(
+            cornell, fit_idx, geometry, config.head, config.augment, config.positive, cache_images
+        )
+        train_loader = make_loader(train_set, config.batch_size, train=True,
+                                   num_workers=config.num_workers, seed=config.seed)
+        val_loader = None
+        if len(val_idx):
+            val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images,
+                                         centre_offset_px=config.augment.max_translation_px
+                                         if config.augment.enabled else 0.0)
+            val_loader = make_loader(val_set, config.batch_size, train=False,
+                                     num_workers=config.num_workers, seed=config.seed)
 
-    module = GraspLitModule(
-        model_name=config.model,
-        head_type=config.head,
-        img_size=config.img_size,
-        lr=config.lr,
-        weight_decay=config.weight_decay,
-        warmup_steps=config.warmup_steps,
-        loss=config.loss,
-        pretrained=None if resume_path else config.pretrained,
-        deform_impl=config.deform_impl,
-    )
-    if resume_path is None and config.init:
-        init_from_checkpoint(module.model, config.init)
-    elif resume_path is None:
-        init_output_bias(module.model, cornell, fit_idx, geometry, config.head)
-    else:
-        check_checkpoint_fits(module, resume_path)
-    metadata = {
-        "fvitgrasp_version": __version__,
-        "model_name": config.model,
-        "head_type": config.head,
-        "img_size": config.img_size,
-        "crop_size": config.crop_size,
-        "crop_centre": config.crop_centre,
-        "split": {
-            "mode": config.split,
-            "fold": config.fold,
-            "folds": config.folds,
-            "seed": config.split_seed,
-            # absolute, so evaluate finds the table from any working directory
-            "object_ids": str(Path(config.object_ids).resolve()) if config.object_ids else None,
-            "dataset_size": len(cornell),
-            "test_scene_ids": [cornell[int(i)].scene_id for i in test_idx],
-            "val_fraction": config.val_fraction,
-            "val_scene_ids": [cornell[int(i)].scene_id for i in val_idx],
-        },
-        # what best.safetensors was chosen on: never the test fold
-        "selection": "validation" if len(val_idx) else "last",
-        "train_config": config.to_dict(),
-    }
-    write_json_atomic(out_dir / "train_config.json", config.to_dict())
+        module = GraspLitModule(
+            model_name=config.model,
+            head_type=config.head,
+            img_size=config.img_size,
+            lr=config.lr,
+            weight_decay=config.weight_decay,
+            warmup_steps=config.warmup_steps,
+            loss=config.loss,
+            pretrained=None if resume_path else config.pretrained,
+            deform_impl=config.deform_impl,
+        )
+        if resume_path is None and config.init:
+            init_from_checkpoint(module.model, config.init)
+        elif resume_path is None:
+            init_output_bias(module.model, cornell, fit_idx, geometry, config.head)
+        else:
+            check_checkpoint_fits(module, resume_path)
+        metadata = {
+            "fvitgrasp_version": __version__,
+            "model_name": config.model,
+            "head_type": config.head,
+            "img_size": config.img_size,
+            "crop_size": config.crop_size,
+            "crop_centre": config.crop_centre,
+            "split": {
+                "mode": config.split,
+                "fold": config.fold,
+                "folds": config.folds,
+                "seed": config.split_seed,
+                # absolute, so evaluate finds the table from any working directory
+                "object_ids": str(Path(config.object_ids).resolve()) if config.object_ids else None,
+                "dataset_size": len(cornell),
+                "test_scene_ids": [cornell[int(i)].scene_id for i in test_idx],
+                "val_fraction": config.val_fraction,
+                "val_scene_ids": [cornell[int(i)].scene_id for i in val_idx],
+            },
+            # what best.safetensors was chosen on: never the test fold
+            "selection": "validation" if len(val_idx) else "last",
+            "train_config": config.to_dict(),
+        }
+        write_json_atomic(out_dir / "train_config.json", config.to_dict())
 
-    ckpt_dir = out_dir / "lightning"
-    exporter = ExportCheckpoints(out_dir, metadata)
-    all_callbacks = [
-        ModelCheckpoint(dirpath=str(ckpt_dir), save_top_k=0, save_last=True,
-                        every_n_train_steps=config.checkpoint_every, enable_version_counter=False),
-        ExceptionCheckpoint(ckpt_dir / "on_exception.ckpt"),
-        exporter,
-        TrainingClock(),
-        *callbacks,
-    ]
-    trainer = L.Trainer(
-        plugins=[atomic_checkpoint_io()],
-        max_epochs=config.epochs if config.epochs > 0 else -1,
-        max_steps=config.max_steps,
-        accelerator=config.accelerator,
-        devices=_parse_devices(config.devices),
-        strategy=config.strategy,
-        num_nodes=config.num_nodes,
-        precision=resolve_precision(config.precision, config.accelerator),
-        logger=_loggers(out_dir),
-        callbacks=all_callbacks,
-        check_val_every_n_epoch=config.val_every,
-        num_sanity_val_steps=0,
-        log_every_n_steps=max(1, min(50, len(train_loader))),
-        enable_progress_bar=config.progress_bar,
-        enable_model_summary=False,
-        default_root_dir=str(out_dir),
-    )
-    sigint = signal.getsignal(signal.SIGINT)
-    try:
-        trainer.fit(module, train_loader, val_loader,
-                    ckpt_path=str(resume_path) if resume_path else None)
-    except SystemExit as exc:  # Lightning turns Ctrl-C into sys.exit(1) after saving state
-        if sigint is not None and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, sigint)  # Lightning ignores SIGINT from then on
-        if trainer.interrupted:
-            raise KeyboardInterrupt(
-                f"training interrupted at step {trainer.global_step}; "
-                f"continue with --resume (state in {ckpt_dir})"
-            ) from exc
-        raise
-    # Lightning's own resume checkpoint at the very end, so a finished run can be extended.
-    trainer.save_checkpoint(str(ckpt_dir / "last.ckpt"), weights_only=False)
-    if trainer.is_global_zero:  # finished: an older interruption's state is stale now
-        (ckpt_dir / "on_exception.ckpt").unlink(missing_ok=True)
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
-    log_dir = Path(trainer.loggers[0].log_dir) if trainer.loggers else None
-    return TrainResult(
-        out_dir=out_dir,
-        best_path=exporter.best_path,
-        last_path=exporter.last_path,
-        global_step=int(trainer.global_step),
-        best_val_accuracy=exporter.best_score,
-        metrics=metrics,
-        log_dir=log_dir,
-        is_global_zero=trainer.is_global_zero,
-    )
+        ckpt_dir = out_dir / "lightning"
+        exporter = ExportCheckpoints(out_dir, metadata)
+        all_callbacks = [
+            ModelCheckpoint(dirpath=str(ckpt_dir), save_top_k=0, save_last=True,
+                            every_n_train_steps=config.checkpoint_every, enable_version_counter=False),
+            ExceptionCheckpoint(ckpt_dir / "on_exception.ckpt"),
+            exporter,
+            TrainingClock(),
+            *callbacks,
+        ]
+        trainer = L.Trainer(
+            plugins=[atomic_checkpoint_io()],
+            max_epochs=config.epochs if config.epochs > 0 else -1,
+            max_steps=config.max_steps,
+            accelerator=config.accelerator,
+            devices=_parse_devices(config.devices),
+            strategy=config.strategy,
+            num_nodes=config.num_nodes,
+            precision=resolve_precision(config.precision, config.accelerator),
+            logger=_loggers(out_dir),
+            callbacks=all_callbacks,
+            check_val_every_n_epoch=config.val_every,
+            num_sanity_val_steps=0,
+            log_every_n_steps=max(1, min(50, len(train_loader))),
+            enable_progress_bar=config.progress_bar,
+            enable_model_summary=False,
+            default_root_dir=str(out_dir),
+        )
+        sigint = signal.getsignal(signal.SIGINT)
+        try:
+            trainer.fit(module, train_loader, val_loader,
+                        ckpt_path=str(resume_path) if resume_path else None)
+        except SystemExit as exc:  # Lightning turns Ctrl-C into sys.exit(1) after saving state
+            if sigint is not None and threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGINT, sigint)  # Lightning ignores SIGINT from then on
+            if trainer.interrupted:
+                raise KeyboardInterrupt(
+                    f"training interrupted at step {trainer.global_step}; "
+                    f"continue with --resume (state in {ckpt_dir})"
+                ) from exc
+            raise
+        # Lightning's own resume checkpoint at the very end, so a finished run can be extended.
+        trainer.save_checkpoint(str(ckpt_dir / "last.ckpt"), weights_only=False)
+        if trainer.is_global_zero:  # finished: an older interruption's state is stale now
+            (ckpt_dir / "on_exception.ckpt").unlink(missing_ok=True)
+        metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
+        log_dir = Path(trainer.loggers[0].log_dir) if trainer.loggers else None
+        return TrainResult(
+            out_dir=out_dir,
+            best_path=exporter.best_path,
+            last_path=exporter.last_path,
+            global_step=int(trainer.global_step),
+            best_val_accuracy=exporter.best_score,
+            metrics=metrics,
+            log_dir=log_dir,
+            is_global_zero=trainer.is_global_zero,
+        )
