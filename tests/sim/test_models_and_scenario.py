@@ -161,3 +161,13 @@ def test_pose_matrix_matches_drake_rpy(pydrake):
     pose = Pose([0.1, -0.2, 0.3], [10.0, -20.0, 75.0])
     X_drake = RigidTransform(RollPitchYaw(np.deg2rad(pose.rpy_deg)), pose.xyz).GetAsMatrix4()
     np.testing.assert_allclose(pose.matrix(), X_drake, atol=1e-12)
+
+
+def test_a_raised_bin_has_its_floor_and_rim_where_it_stands():
+    from fvitgrasp.sim.scenario import BinSpec
+
+    low = BinSpec("low", Pose([0.0, 0.5, 0.0], [0.0, 0.0, 90.0]))
+    high = BinSpec("high", Pose([0.0, 0.5, 0.12], [0.0, 0.0, 90.0]))
+    assert low.floor_z_W() == pytest.approx(0.015) and low.rim_z_W() == pytest.approx(0.225)
+    # raised 12 cm: both move with it (the carry's lift height counts from the highest rim)
+    assert high.floor_z_W() == pytest.approx(0.135) and high.rim_z_W() == pytest.approx(0.345)

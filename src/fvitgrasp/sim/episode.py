@@ -281,7 +281,7 @@ class _Episode:
         still touches the bin can pry it out of the pads."""
         rec, found = self.rec, proposal.found
         object_centre_W = self.object_centre_W
-        rim = max(b.floor_height + b.inner_size[2] for b in self.scenario.bins)
+        rim = max(b.rim_z_W() for b in self.scenario.bins)
         floor_z = self.scenario.bin(source).floor_z_W()
         q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
         reasons = []

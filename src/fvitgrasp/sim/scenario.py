@@ -70,6 +70,10 @@ class BinSpec:
         """World height of the top of the bin's floor, where a resting object stands."""
         return float(self.X_WB()[2, 3] + self.floor_height)
 
+    def rim_z_W(self) -> float:
+        """World height of the top of the bin's walls."""
+        return self.floor_z_W() + float(self.inner_size[2])
+
 
 @dataclass
 class CameraSpec:
