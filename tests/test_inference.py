@@ -174,12 +174,34 @@ def test_onnxruntime_detector_predicts_what_the_fast_one_does():
         assert np.abs(a.array - b.array).max() < 1e-3, (a, b)
 
 
+def test_int8_onnxruntime_detector_predicts_close_to_float32():
+    """The shipped zoom stage with int8 linears, on plain boxes drawn about its crop centre:
+    its rectangles stay within a pixel and a degree of float32's (on 140 held-out scenes:
+    0.2 px median, the same rectangle-metric result; docs/models.md)."""
+    fast = GraspDetector.from_pretrained("drake-bin").zoom_stage
+    det = GraspDetector.from_pretrained("drake-bin").zoom_stage
+    assert det.accelerate("onnxruntime-int8") == "onnxruntime-int8" and det.dtype == "int8"
+    fp32 = GraspDetector.from_pretrained("drake-bin").zoom_stage
+    fp32.accelerate("onnxruntime")
+    assert det._forward.size_mb < 0.5 * fp32._forward.size_mb  # the linears' weights, most of it, in a byte
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        img = np.full((480, 640, 3), 70, np.uint8)
+        cx, cy, w, h = 320 + rng.integers(-30, 30), 240 + rng.integers(-30, 30), rng.integers(30, 80), rng.integers(60, 120)
+        img[cy - h // 2:cy + h // 2, cx - w // 2:cx + w // 2] = (200, 180, 60)
+        a = fast.predict(img, centre=(320.0, 240.0)).array[0]
+        b = det.predict(img, centre=(320.0, 240.0)).array[0]
+        assert np.hypot(*(a[:2] - b[:2])) < 1.0 and abs(np.degrees(a[2] - b[2])) < 1.0, (a, b)
+
+
 def test_auto_backend_keeps_the_fastest_it_measured(monkeypatch):
     import fvitgrasp.inference as inference
     import fvitgrasp.models.fast as fast_module
 
     model = create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64)
-    monkeypatch.setattr(inference, "auto_backends", lambda device: ("fast", "onnxruntime"))
+    assert inference.auto_backends(torch.device("cpu"), int8=True)[:3] == ("fast", "onnxruntime", "onnxruntime-int8")
+    assert "onnxruntime-int8" not in inference.auto_backends(torch.device("cpu"))  # reduced precision: asked for
+    monkeypatch.setattr(inference, "auto_backends", lambda device, int8=False: ("fast", "onnxruntime"))
     for ort_ms, expected in ((5.0, "onnxruntime"), (50.0, "fast")):
         monkeypatch.setattr(inference, "_median_ms", lambda fn, x, rounds, ort_ms=ort_ms:
                             ort_ms if isinstance(fn, fast_module.OnnxRuntimeForward) else 20.0)
@@ -197,7 +219,7 @@ def test_auto_backend_keeps_the_fastest_it_measured(monkeypatch):
     assert det.backend_ms["onnxruntime"] == "unavailable: onnxruntime is not installed"
     with pytest.raises(RuntimeError, match="not installed"):  # asked for by name: an error
         det.accelerate("onnxruntime")
-    with pytest.raises(ValueError, match="backend must be one of fast, compile, onnxruntime, auto"):
+    with pytest.raises(ValueError, match="backend must be one of fast, compile, onnxruntime, onnxruntime-int8, auto"):
         det.accelerate("tensorrt")
     with pytest.raises(ValueError, match="fast=True"):
         GraspDetector(model, "rect_cossin", 64, 200, fast=False).accelerate("fast")

@@ -89,17 +89,20 @@ def resolve_dtype(dtype: str, device: torch.device) -> str:
     return dtype
 
 
-ACCELERATIONS = ("fast", "compile", "onnxruntime", "auto")
+ACCELERATIONS = ("fast", "compile", "onnxruntime", "onnxruntime-int8", "auto")
 
 
-def auto_backends(device: torch.device) -> tuple[str, ...]:
-    """The backends :meth:`GraspDetector.accelerate` times for ``"auto"`` on ``device``.
+def auto_backends(device: torch.device, int8: bool = False) -> tuple[str, ...]:
+    """The backends :meth:`GraspDetector.accelerate` times for ``"auto"`` on ``device``
+    (with ``int8``, on a CPU, also ONNX Runtime with int8 linears).
 
     ``torch.compile`` only where it can win: a GPU, or a CPU with native bf16 or AVX-512.
     On an AVX2-only 2-core CPU (AMD EPYC) it took 77-127 s to compile the shipped zoom stage,
     which then ran 41 ms per image against ONNX Runtime's 36 ms (the fast copy: 56 ms;
     docs/models.md), so there it is not tried."""
     names = ["fast", "onnxruntime"]
+    if int8 and device.type == "cpu":
+        names.append("onnxruntime-int8")
     if device.type != "cpu" or native_bf16(device) or torch.backends.cpu.get_cpu_capability().startswith("AVX512"):
         names.append("compile")
     return tuple(names)
@@ -222,7 +225,8 @@ class GraspDetector:
             return optimize_for_inference(self.model, self._torch_dtype)
         if backend == "compile":
             return compile_for_inference(self.model, example, self._torch_dtype)
-        return onnxruntime_for_inference(self.model, example, cuda=self.device.type == "cuda")
+        return onnxruntime_for_inference(self.model, example, cuda=self.device.type == "cuda",
+                                         int8=backend == "onnxruntime-int8")
 
     def _compile(self) -> None:
         import warnings
@@ -233,20 +237,23 @@ class GraspDetector:
         except RuntimeError as exc:
             warnings.warn(f"GraspDetector: {exc}; running the uncompiled fast model instead", stacklevel=3)
 
-    def accelerate(self, backend: str = "auto", rounds: int = 10) -> str:
+    def accelerate(self, backend: str = "auto", rounds: int = 10, int8: bool = False) -> str:
         """Run this detector (and its refiner) on ``backend`` from now on, and return it.
 
         ``"fast"``: the fast torch copy (the default after loading); ``"compile"``: that copy
         compiled by ``torch.compile`` (15-130 s once on a 2-core CPU); ``"onnxruntime"``: it
         exported to ONNX and run by ONNX Runtime, float32 (a few seconds to export);
-        ``"auto"``: each of :func:`auto_backends` is built and timed on one image
+        ``"onnxruntime-int8"``: the same with the linears' weights in int8 (dynamic
+        quantization; on the shipped zoom stage the same rectangle-metric result as float32
+        on 140 held-out scenes, centres within 0.7 px; docs/models.md);
+        ``"auto"``: each of :func:`auto_backends` (with ``int8``: int8 among them) is built and timed on one image
         (``rounds`` forwards after 3 untimed ones, median), and the fastest is kept. What
         was measured is left in :attr:`backend_ms` (ms, or why a backend could not run).
         Which wins depends on the CPU: the shipped zoom stage ran 36 ms on ONNX Runtime,
         41 ms compiled and 56 ms fast on an AVX2-only 2-core AMD EPYC, while on a 2-core
         Intel CPU with AMX the compiled bf16 copy took ~9 ms, half ONNX Runtime's time
-        (docs/models.md). ONNX Runtime computes in float32 whatever ``dtype`` was asked:
-        :attr:`dtype` then says ``"fp32"``. A named backend that cannot run raises
+        (docs/models.md). ONNX Runtime computes in float32 (or int8) whatever ``dtype``
+        was asked: :attr:`dtype` then says ``"fp32"`` (``"int8"``). A named backend that cannot run raises
         ``RuntimeError`` saying why; ``"auto"`` skips it."""
         if backend not in ACCELERATIONS:
             raise ValueError(f"backend must be one of {', '.join(ACCELERATIONS)}, found {backend!r}")
@@ -256,7 +263,7 @@ class GraspDetector:
             raise ValueError(f"rounds must be >= 1, found {rounds}")
         t0 = time.perf_counter()
         example = self._example()
-        names = auto_backends(self.device) if backend == "auto" else (backend,)
+        names = auto_backends(self.device, int8) if backend == "auto" else (backend,)
         built, measured = {}, {}
         for name in names:
             try:
@@ -273,11 +280,11 @@ class GraspDetector:
         timed = {k: v for k, v in measured.items() if isinstance(v, float)}
         best = min(timed, key=timed.get) if timed else next(iter(built))
         self._forward, self.backend, self.backend_ms = built[best], best, measured
-        if best == "onnxruntime":
-            self.dtype, self._torch_dtype = "fp32", torch.float32
+        torch_dtype = next(k for k, v in TORCH_DTYPES.items() if v == self._torch_dtype)
+        self.dtype = {"onnxruntime": "fp32", "onnxruntime-int8": "int8"}.get(best, torch_dtype)
         self.setup_s += time.perf_counter() - t0
         if self.refiner is not None:
-            self.refiner.accelerate(backend, rounds)
+            self.refiner.accelerate(backend, rounds, int8)
             self.setup_s += self.refiner.setup_s
         return best
 

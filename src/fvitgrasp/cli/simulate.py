@@ -49,17 +49,20 @@ def add_detector_arguments(p: argparse.ArgumentParser, detector_default: str | N
                    help="hybrid: grasp detector, a checkpoint from fvitgrasp train or a shipped name "
                         "(default: drake-bin, the detector trained on this station's scenes)")
     p.add_argument("--detector-device", default="cpu", help="hybrid: torch device of the detector (default cpu)")
-    p.add_argument("--detector-backend", choices=("auto", "fast", "compile", "onnxruntime"), default="auto",
+    p.add_argument("--detector-backend", choices=("auto", "fast", "compile", "onnxruntime", "onnxruntime-int8"),
+                   default="auto",
                    help="hybrid: how the detector runs, chosen once before the first episode and not "
-                        "timed in any: auto builds the candidates this machine suits (the fast torch copy, "
-                        "ONNX Runtime, and torch.compile where it pays: a GPU, or a CPU with native bf16 or "
-                        "AVX-512), times each on one image and keeps the fastest (a few seconds; with "
-                        "torch.compile 15-130 s on 2 cores); or name one (default auto)")
+                        "timed in any: auto builds the candidates this machine suits (the fast torch copy; "
+                        "ONNX Runtime, and with --detector-dtype auto ONNX Runtime with int8 linears; "
+                        "torch.compile where it can win: a GPU, or a CPU with native bf16 or AVX-512), "
+                        "times each on one image and keeps the fastest (a few seconds; with torch.compile "
+                        "15-130 s on 2 cores); or name one (default auto)")
     p.add_argument("--detector-compile", action=argparse.BooleanOptionalAction, default=None,
                    help="hybrid: the same as --detector-backend compile (--no-detector-compile: fast)")
     p.add_argument("--detector-dtype", choices=("fp32", "bf16", "auto"), default="auto",
                    help="hybrid: the detector's arithmetic; auto is bf16 where the device computes it "
-                        "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32 (default auto)")
+                        "natively (AVX512-BF16 / AMX CPUs, recent GPUs), else fp32, and lets "
+                        "--detector-backend auto try int8 linears on ONNX Runtime (default auto)")
     add_refiner_argument(p, "--detector-refiner", "hybrid: ")
     p.add_argument("--zoom-centre", choices=("object", "first-stage"), default="object",
                    help="hybrid: where the detector's zoom stage crops: about the object's visible "
@@ -423,7 +426,7 @@ def _proposer(args, method: str | None = None):
     if backend != "fast":
         print(f"detector {args.detector}{' (its zoom stage)' if zoom_only else ''}: choosing how it runs "
               f"(--detector-backend {backend}) ...", file=sys.stderr, flush=True)
-        stage.accelerate(backend)
+        stage.accelerate(backend, int8=args.detector_dtype == "auto")
         detector.setup_s = stage.setup_s if zoom_only else detector.setup_s
     blank = np.zeros((480, 640, 3), dtype=np.uint8)
     detector.predict(blank, centre=(320.0, 240.0)) if zoom_only else detector.predict(blank)

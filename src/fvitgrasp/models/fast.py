@@ -187,7 +187,7 @@ class OnnxRuntimeForward:
 
 
 def onnxruntime_for_inference(model: nn.Module, example: torch.Tensor, threads: int | None = None,
-                              cuda: bool = False) -> OnnxRuntimeForward:
+                              cuda: bool = False, int8: bool = False) -> OnnxRuntimeForward:
     """:func:`optimize_for_inference`'s float32 copy of ``model`` exported to ONNX (opset 17;
     the deformable sampling as ``GridSample``) and loaded into an ONNX Runtime session, on
     the CPU or (``cuda``) its CUDA execution provider. ``threads``: intra-op threads
@@ -198,6 +198,9 @@ def onnxruntime_for_inference(model: nn.Module, example: torch.Tensor, threads: 
     (AMX) the compiled bf16 copy is twice as fast as this (docs/models.md).
     The session's idle threads do not spin: spinning, they took the cores from torch's own
     threads in the same process (a compiled bf16 forward 27 instead of 9 ms on 2 cores).
+    With ``int8`` the weights of the matrix products (``MatMul`` / ``Gemm``: the linears,
+    most of the time on a CPU) are quantized to int8 and their inputs quantized per call
+    (ONNX Runtime's dynamic quantization); convolutions and attention stay float32.
     Raises ``RuntimeError`` saying why when ONNX Runtime is missing, has no CUDA provider,
     or the export fails."""
     import io
@@ -223,11 +226,32 @@ def onnxruntime_for_inference(model: nn.Module, example: torch.Tensor, threads: 
         except Exception as exc:
             raise RuntimeError(f"ONNX export failed: {type(exc).__name__}: "
                                f"{str(exc).splitlines()[0][:200] if str(exc) else ''}") from exc
+    onnx_bytes = _quantized_int8(buf.getvalue()) if int8 else buf.getvalue()
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     if threads:
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
-    session = ort.InferenceSession(buf.getvalue(), options, providers=providers)
-    return OnnxRuntimeForward(session, len(buf.getvalue()) / 1e6)
+    session = ort.InferenceSession(onnx_bytes, options, providers=providers)
+    return OnnxRuntimeForward(session, len(onnx_bytes) / 1e6)
+
+
+def _quantized_int8(onnx_bytes: bytes) -> bytes:
+    """``onnx_bytes`` with its ``MatMul`` / ``Gemm`` weights in int8 (dynamic quantization;
+    the shape-inference pre-pass first, as ONNX Runtime recommends)."""
+    import tempfile
+    from pathlib import Path
+
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    with tempfile.TemporaryDirectory() as tmp:
+        raw, pre, out = (Path(tmp) / n for n in ("model.onnx", "pre.onnx", "int8.onnx"))
+        raw.write_bytes(onnx_bytes)
+        try:
+            quant_pre_process(str(raw), str(pre))
+        except Exception as exc:
+            raise RuntimeError(f"ONNX int8 pre-processing failed: {type(exc).__name__}: {exc}") from exc
+        quantize_dynamic(str(pre), str(out), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+        return out.read_bytes()
