@@ -387,3 +387,42 @@ def test_bad_input_is_a_clear_error(box):
     scaled = np.diag([2.0, 1.0, 1.0, 1.0])
     with pytest.raises(ValueError, match=r"X_WG\[1\] does not hold a rotation"):
         evaluate_grasps(p_W, n_W, np.stack([np.eye(4), scaled]), WSG_50)
+
+
+def _random_rotations(rng, n):
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, a, b, c = q.T
+    return np.stack([np.stack([1 - 2 * (b * b + c * c), 2 * (a * b - c * w), 2 * (a * c + b * w)], -1),
+                     np.stack([2 * (a * b + c * w), 1 - 2 * (a * a + c * c), 2 * (b * c - a * w)], -1),
+                     np.stack([2 * (a * c - b * w), 2 * (b * c + a * w), 1 - 2 * (a * a + b * b)], -1)], 1)
+
+
+def _overlap_reference(box_G, R, p, obstacle) -> bool:
+    """One oriented box against one axis-aligned box, all 15 separating axes, one at a time."""
+    h_b, c_b = (box_G[1] - box_G[0]) / 2, p + R @ ((box_G[1] + box_G[0]) / 2)
+    h_o, c_o = (obstacle[1] - obstacle[0]) / 2, (obstacle[1] + obstacle[0]) / 2
+    axes = [np.eye(3)[i] for i in range(3)] + [R[:, j] for j in range(3)] \
+        + [np.cross(np.eye(3)[i], R[:, j]) for i in range(3) for j in range(3)]
+    for a in axes:
+        if abs(a @ (c_o - c_b)) > np.abs(a @ R) @ h_b + np.abs(a) @ h_o + 1e-9:
+            return False
+    return True
+
+
+def test_obstacle_check_agrees_with_the_full_separating_axis_test():
+    """The world axes first for every pose and the other twelve only where those do not
+    separate: the same answers as every axis for every pair, on poses among a bin's walls."""
+    from fvitgrasp.geometry.antipodal import _boxes_overlap_obstacles
+
+    rng = np.random.default_rng(7)
+    swept = WSG_50.swept_collision_boxes(0.1)
+    walls = np.array([[[-0.2, -0.3, 0.0], [0.2, 0.3, 0.015]],     # floor
+                      [[-0.215, -0.3, 0.0], [-0.2, 0.3, 0.22]],  # two walls
+                      [[0.2, -0.3, 0.0], [0.215, 0.3, 0.22]]])
+    R = _random_rotations(rng, 150)
+    p = rng.uniform([-0.2, -0.3, 0.0], [0.2, 0.3, 0.3], size=(150, 3))
+    fast = _boxes_overlap_obstacles(swept, R, p, walls)
+    slow = np.array([any(_overlap_reference(b, R[c], p[c], o) for b in swept for o in walls) for c in range(150)])
+    assert 0 < slow.sum() < len(slow)
+    np.testing.assert_array_equal(fast, slow)

@@ -294,26 +294,38 @@ def _boxes_overlap_obstacles(
     boxes_G: np.ndarray, R_WG: np.ndarray, p_WG: np.ndarray, obstacles_W: np.ndarray
 ) -> np.ndarray:
     """(C,) True where any gripper box (B, 2, 3) in G, placed at (R_WG, p_WG), overlaps any
-    world axis-aligned box: separating-axis test over the 15 axes of two boxes."""
+    world axis-aligned box: separating-axis test over the 15 axes of two boxes.
+
+    The three world axes go first, for every (pose, box, obstacle) triple at once (they
+    compare the placed box's world bounding box with the obstacle); the other twelve only
+    for the triples those three did not separate: in a bin most triples are (a finger far
+    from most walls), and the full test on all of them was most of the cost."""
     C = len(R_WG)
-    if len(obstacles_W) == 0:
+    if len(obstacles_W) == 0 or C == 0:
         return np.zeros(C, dtype=bool)
     h_b = (boxes_G[:, 1] - boxes_G[:, 0]) / 2  # (B, 3)
     c_bG = (boxes_G[:, 1] + boxes_G[:, 0]) / 2
     c_bW = p_WG[:, None, :] + np.einsum("cij,bj->cbi", R_WG, c_bG)  # (C, B, 3)
     h_o = (obstacles_W[:, 1] - obstacles_W[:, 0]) / 2  # (M, 3)
     c_o = (obstacles_W[:, 1] + obstacles_W[:, 0]) / 2
-    eye = np.broadcast_to(np.eye(3), (C, 3, 3))
-    box_axes = np.swapaxes(R_WG, 1, 2)  # rows are the G axes in W
-    cross = np.cross(eye[:, :, None, :], box_axes[:, None, :, :]).reshape(C, 9, 3)
-    L = np.concatenate([eye, box_axes, cross], axis=1)  # (C, 15, 3)
-    r_box = np.abs(np.einsum("cai,cik->cak", L, R_WG)) @ h_b.T  # (C, 15, B)
-    r_obs = np.abs(L) @ h_o.T  # (C, 15, M)
     d = c_o[None, None, :, :] - c_bW[:, :, None, :]  # (C, B, M, 3)
-    proj = np.abs(np.einsum("cai,cbmi->cbma", L, d))  # (C, B, M, 15)
-    radius = r_box.transpose(0, 2, 1)[:, :, None, :] + r_obs.transpose(0, 2, 1)[:, None, :, :]
-    separated = np.any(proj > radius + 1e-9, axis=-1)  # (C, B, M)
-    return ~np.all(separated, axis=(1, 2))
+    extent_W = np.einsum("cij,bj->cbi", np.abs(R_WG), h_b)  # (C, B, 3): the placed box's half extents in W
+    unseparated = np.all(np.abs(d) <= extent_W[:, :, None, :] + h_o + 1e-9, axis=-1)  # (C, B, M)
+    c, b, m = np.nonzero(unseparated)
+    if len(c) == 0:
+        return np.zeros(C, dtype=bool)
+    R = R_WG[c]                                     # (T, 3, 3)
+    axes = np.swapaxes(R, 1, 2)                     # rows are the G axes in W
+    eye = np.broadcast_to(np.eye(3), (len(c), 3, 3))
+    cross = np.cross(eye[:, :, None, :], axes[:, None, :, :]).reshape(len(c), 9, 3)
+    L = np.concatenate([axes, cross], axis=1)       # (T, 12, 3): the axes not tested yet
+    r_box = np.einsum("tak,tk->ta", np.abs(np.einsum("tai,tik->tak", L, R)), h_b[b])
+    r_obs = np.einsum("tai,ti->ta", np.abs(L), h_o[m])
+    proj = np.abs(np.einsum("tai,ti->ta", L, d[c, b, m]))
+    overlapping = ~np.any(proj > r_box + r_obs + 1e-9, axis=1)
+    hit = np.zeros(C, dtype=bool)
+    hit[c[overlapping]] = True
+    return hit
 
 
 def evaluate_grasps(
