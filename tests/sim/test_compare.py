@@ -75,7 +75,7 @@ def test_compare_two_scenes_writes_both_tables_on_identical_seeds(drake_models, 
     # the detector's backend is chosen once, before the first episode (--detector-backend auto:
     # the fastest of those timed on one image), and the report says so
     det = report["detector"]
-    assert det["name"] == "drake-bin" and det["backend"] in ("compile", "fast", "onnxruntime")
+    assert det["name"] == "drake-bin" and det["backend"] in ("compile", "fast", "onnxruntime", "onnxruntime-int8")
     timed = {k: v for k, v in det["backend_ms"].items() if isinstance(v, float)}
     assert len(timed) >= 2 and det["backend"] == min(timed, key=timed.get) and det["setup_s"] > 0
     assert all(r["t_first_render_s"] > 0 for r in episodes)
