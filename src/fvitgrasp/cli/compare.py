@@ -229,7 +229,7 @@ def markdown_table(report: dict) -> str:
         timed = {k: v for k, v in (det.get("backend_ms") or {}).items() if isinstance(v, (int, float))}
         chosen = (" (chosen as the fastest on one image: " + ", ".join(f"{k} {v:.1f} ms" for k, v in timed.items())
                   + ")") if len(timed) > 1 else ""
-        setup = det.get("setup_s", det.get("compile_s", 0.0))
+        setup = det.get("setup_s", 0.0)
         lines.append(f"Detector {det['name']}{refined}, run {det['backend']}"
                      + (f" in {det['dtype']}" if det.get("dtype") else "") + chosen
                      + (f", prepared once before the first episode ({setup:.1f} s, not in any episode)."

@@ -427,7 +427,8 @@ def _proposer(args, method: str | None = None):
         print(f"detector {args.detector}{' (its zoom stage)' if zoom_only else ''}: choosing how it runs "
               f"(--detector-backend {backend}) ...", file=sys.stderr, flush=True)
         stage.accelerate(backend, int8=args.detector_dtype == "auto")
-        detector.setup_s = stage.setup_s if zoom_only else detector.setup_s
+        if zoom_only:  # what the report counts as the detector's preparation
+            detector.setup_s = stage.setup_s
     blank = np.zeros((480, 640, 3), dtype=np.uint8)
     detector.predict(blank, centre=(320.0, 240.0)) if zoom_only else detector.predict(blank)
     print(f"detector: {describe_backend(stage)}{', zoom stage alone about the object' if zoom_only else ''} "
