@@ -313,3 +313,22 @@ def test_a_thin_box_on_edge_seen_from_above_is_closed_along_its_narrow_axis(drak
 
     assert first_off_axis(None) < 5.0
     assert first_off_axis(GraspSearchSettings(top_face_axis_weight=1.0)) > 20.0  # the diagonal, before
+
+
+def test_footprint_centre_finds_the_middle_of_a_box_seen_from_one_side():
+    """A camera looking down at an angle sees the top face and two sides: the points' mean
+    leans towards that side, the footprint's middle does not (the lever-arm term's centre)."""
+    from fvitgrasp.sim.grasping import footprint_centre
+
+    size, centre = np.array([0.09, 0.17, 0.04]), np.array([0.6, -0.1, 0.02])
+    yaw = np.deg2rad(35.0)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    full = _box_cloud(size=size, centre=(0.0, 0.0, 0.0), step=0.003)
+    s = size / 2
+    seen = full[(full[:, 2] > s[2] - 1e-9) | (full[:, 0] > s[0] - 1e-9) | (full[:, 1] > s[1] - 1e-9)]
+    p_W = seen @ R.T + centre
+    assert np.linalg.norm(p_W.mean(axis=0)[:2] - centre[:2]) > 0.008  # the mean leans to the seen sides
+    c = footprint_centre(p_W)
+    assert c.shape == (3,)
+    np.testing.assert_allclose(c[:2], centre[:2], atol=0.002)
+    assert footprint_centre(p_W[:2]).shape == (3,)  # too few points for axes: their mean

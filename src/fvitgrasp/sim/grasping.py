@@ -49,7 +49,7 @@ class GraspSearchSettings:
     clearance: float = 0.006           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # cloud extent between the fingers (m), see search_grasps
     top_down_weight: float = 0.5
-    com_weight: float = 0.5            # ranking penalty per cm of lever arm to the cloud centroid
+    com_weight: float = 0.5            # ranking penalty per cm of lever arm to the footprint's centre
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
     width_margin: float = 0.03         # free opening (m) wanted beside the object ...
     width_weight: float = 0.3          # ... and the ranking penalty per cm it falls short
@@ -178,8 +178,8 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     ``axis_weight`` times the sine of their horizontal angle to it. A box or bottle squeezed
     across a diagonal has its far corners under the fingers, where one camera cannot see.
     ``object_centre_W`` stands in for the centre of mass in the lever-arm term (default: the
-    cloud's centroid; a cloud that is only a part of the object, a detected region, needs the
-    whole object's). ``context_W`` (M, 3) are further seen points, outside the searched cloud,
+    middle of the cloud's footprint, :func:`footprint_centre`; a cloud that is only a part of
+    the object, a detected region, needs the whole object's). ``context_W`` (M, 3) are further seen points, outside the searched cloud,
     that the open gripper must not touch on its approach (:func:`gripper_hits_points`): a
     cloud cropped to a detected region knows nothing of the object beyond it, where a finger
     coming down beside the region can land on the object's top instead of beside it.
@@ -202,7 +202,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     * Candidates whose pads reach less than ``min_grip_depth`` below the object's top
       between the fingers (:func:`grip_depth`) pay ``depth_weight`` per cm short.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
-      the horizontal lever arm (per cm) from the closing axis to the cloud's centroid:
+      the horizontal lever arm (per cm) from the closing axis to the footprint's centre:
       gravity's torque about the closing axis turns a held object in the pads (the pads'
       point contacts resist little torsion) until it swings out while it is carried
       and minus ``level_weight * |x_G . z_W|`` (resting objects offer vertical faces; a
@@ -248,7 +248,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     # one-sided candidates are dropped: every object here is thicker than ``min_width``.
     # The extent is taken over the whole closing region (the fingers' full length), so a
     # top face seen between the fingers counts even when the pads reach below it.
-    centre_W = p_W.mean(axis=0) if object_centre_W is None else np.asarray(object_centre_W, dtype=float)
+    centre_W = footprint_centre(p_W) if object_centre_W is None else np.asarray(object_centre_W, dtype=float)
     arm = lever_arm(grasps.X_WG, centre_W, gripper)
     rank_score = grasps.score - s.com_weight * arm / 0.01 \
         - s.level_weight * np.abs(grasps.X_WG[:, 2, 0]) \
@@ -343,6 +343,27 @@ def narrow_axis(p_W: np.ndarray, min_elongation: float = 1.25) -> np.ndarray | N
     return np.array([evecs[0, 0], evecs[1, 0], 0.0])
 
 
+def footprint_centre(p_W: np.ndarray) -> np.ndarray:
+    """(3,) a stand-in for the centre of mass of the object seen as ``p_W`` (N, 3): in x-y the
+    middle of its footprint's oriented bounding box (half-way between the extreme points along
+    each principal axis of the x-y spread), in z the points' mean (the lever arm ignores it).
+
+    Not the points' mean: a camera that looks down at an angle sees the top face and the sides
+    turned towards it, so the mean leans towards the camera. Over 48 settled whole-bin drops
+    of the six objects (seeds 7100-7107) the mean of the bin's cloud lay 12 mm (median; 23 mm
+    at the 90th percentile, 21 mm for the mustard bottle and the cracker box) from the true
+    centre of mass horizontally, this middle 1.4 mm (2.8 mm). A 17 cm sugar box held 1 cm off
+    its middle turned about the closing axis while lifted and fell out (drop seed 6302)."""
+    p = np.asarray(p_W, dtype=float)
+    xy = p[:, :2]
+    mean = xy.mean(axis=0)
+    if len(p) < 3:
+        return np.append(mean, p[:, 2].mean())
+    _, axes = np.linalg.eigh(np.cov(xy.T))
+    q = (xy - mean) @ axes
+    return np.append(mean + axes @ ((q.min(axis=0) + q.max(axis=0)) / 2), p[:, 2].mean())
+
+
 def axis_misalignment(X_WG: np.ndarray, axis_W: np.ndarray) -> np.ndarray:
     """(K,) |sin| of the angle between each candidate's closing axis x_G, projected on the
     horizontal plane, and the horizontal ``axis_W`` (direction sign ignored); 1 for a
@@ -395,7 +416,7 @@ def closing_extent(X_WG: np.ndarray, p_W: np.ndarray, gripper: GripperSpec) -> n
 def lever_arm(X_WG: np.ndarray, centre_W: np.ndarray, gripper: GripperSpec) -> np.ndarray:
     """(K,) lever arm of gravity about each candidate's closing axis: the horizontal distance,
     across the axis, from the axis (through the middle of the contact pads) to ``centre_W``
-    (3,), a stand-in for the centre of mass (the cloud's centroid). Only the horizontal part
+    (3,), a stand-in for the centre of mass (:func:`footprint_centre`). Only the horizontal part
     matters for a vertical force, which also makes the measure blind to the centroid's
     height, biased upwards by a camera that sees mostly top faces."""
     y_pad = gripper.finger_tip_y - gripper.contact_length / 2

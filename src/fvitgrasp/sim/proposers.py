@@ -100,7 +100,9 @@ def object_centre_px(view: BinView) -> tuple[float, float] | None:
 
 
 def _centre(points_W: np.ndarray | None) -> np.ndarray | None:
-    return points_W.mean(axis=0) if points_W is not None and len(points_W) else None
+    from fvitgrasp.sim.grasping import footprint_centre
+
+    return footprint_centre(points_W) if points_W is not None and len(points_W) else None
 
 
 def rect_closing_axis_W(rect, view: BinView, u: np.ndarray, v: np.ndarray) -> np.ndarray | None:

@@ -172,7 +172,7 @@ class SceneLabels:
 #: The grasp search the labels come from: every feasible candidate is checked, with the
 #: settings the shipped ``drake-bin`` data was generated with (fixed seed count, no
 #: upward-face seeds, 3 mm clearance, no depth or axis terms, no pad-overlap filter, bin walls
-#: between the jaws not checked), so the documented commands remake that data draw for draw
+#: between the jaws not checked, the lever arm taken about the cloud's mean), so the documented commands remake that data draw for draw
 #: while the episodes' search moves on.
 LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
                                    depth_weight=0.0, axis_weight=0.0, top_face_axis_weight=0.0, min_pad_overlap=-np.inf, jaws_clear=False,
@@ -304,7 +304,10 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     if len(obs.p_W) < 30:
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
         return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
-    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker, settings=LABEL_SEARCH)
+    # the lever arm about the cloud's mean, as when the shipped data was made (the episodes'
+    # search now takes the footprint's middle, a closer stand-in for the centre of mass)
+    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker, settings=LABEL_SEARCH,
+                          object_centre_W=obs.p_W.mean(axis=0))
     verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(), scenario.bins[0].floor_z_W())
     # an episode ends such a scene as "ungraspable" before any detector looks at it
     info["graspable"] = bool(verdict.graspable)
