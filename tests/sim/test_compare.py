@@ -37,6 +37,25 @@ def test_report_pairs_the_same_scenes_and_counts_graspable_ones():
     assert "| success, graspable episodes | 1.000 (2/2) | 0.500 (1/2) |" in table
     assert "| start to plan (s) | 0.500 | 0.267 | 2.00x |" in table
     assert "Stopping rule" in table
+    # the failed graspable episode is listed with the command that rebuilds its scene; the
+    # ungraspable one is not
+    assert report["failed_graspable"] == [{"method": "hybrid", "object": "a", "seed": 1,
+                                           "reason": "object ended in bin1"}]
+    report["rerun"] = "--drop whole-bin"
+    table = markdown_table(report)
+    assert "`fvitgrasp simulate --object a --seed 1 --method hybrid --drop whole-bin`" in table
+    assert "--object b" not in table
+
+
+def test_rerun_flags_rebuild_the_compared_scene():
+    import argparse
+
+    from fvitgrasp.cli.compare import rerun_flags
+
+    args = argparse.Namespace(drop="whole-bin", scenario=None, detector="drake-bin")
+    assert rerun_flags(args) == "--drop whole-bin"
+    args = argparse.Namespace(drop="centre", scenario="s.yaml", detector="runs/x/best.safetensors")
+    assert rerun_flags(args) == "--drop centre --scenario s.yaml --detector runs/x/best.safetensors"
 
 
 def test_median_ratios_are_not_moved_by_one_slow_episode():

@@ -13,7 +13,8 @@ the first 0.2 s of simulated time (``t_station_warmup_s``) are recorded apart.
 
 Writes into ``--out``: ``episodes.json`` (every record, both methods), ``compare.json``
 (``{"geometric": S, "hybrid": S, "ratios": ...}``, each S shaped like ``summary.json``), a
-Markdown table ``compare.md`` and a plot ``compare.png``. An interrupted run resumes;
+Markdown table ``compare.md`` (with the 'fvitgrasp simulate' command that reruns each failed
+graspable episode alone) and a plot ``compare.png``. An interrupted run resumes;
 a rerun with other settings into the same folder is refused, naming them.
 """
 
@@ -118,6 +119,7 @@ def handle(args: argparse.Namespace) -> int:
         wanted = set(plan)
         selected = {m: [r for r in records if r["method"] == m and (r["object"], r["seed"]) in wanted] for m in METHODS}
         report = compare_report(selected)
+        report["rerun"] = rerun_flags(args)
         det = proposers["hybrid"].predictor
         zoom_only = proposers["hybrid"].settings.zoom_on_object and getattr(det, "zooms", False)
         running = det.zoom_stage if zoom_only else det  # the stage the episodes ran (its backend)
@@ -172,7 +174,28 @@ def compare_report(selected: dict[str, list[dict]]) -> dict:
             ratios[f"{key}_median"] = float(np.median(g) / np.median(h))  # robust to a few slow plans
     report["ratios"] = ratios
     report["stopping_rule"] = STOPPING_RULE
+    report["failed_graspable"] = [{"method": r["method"], "object": r["object"], "seed": r["seed"],
+                                   "reason": r.get("reason", "")}
+                                  for m in METHODS for r in selected.get(m, [])
+                                  if not r["success"] and not r.get("ungraspable")]
     return report
+
+
+def rerun_flags(args: argparse.Namespace) -> str:
+    """The ``fvitgrasp simulate`` flags that rebuild one of this run's scenes as it ran
+    here: episodes default to centre drops, a comparison to whole-bin ones."""
+    flags = f"--drop {args.drop}"
+    if args.scenario is not None:
+        flags += f" --scenario {args.scenario}"
+    if args.detector != "drake-bin":
+        flags += f" --detector {args.detector}"
+    return flags
+
+
+def rerun_command(failure: dict, flags: str) -> str:
+    """One failed episode again, alone and with its pictures."""
+    return (f"fvitgrasp simulate --object {failure['object']} --seed {failure['seed']} "
+            f"--method {failure['method']} {flags}".strip())
 
 
 def _cell(summary: dict, key: str, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
@@ -218,6 +241,11 @@ def markdown_table(report: dict) -> str:
                  + (f"; of the medians: start to plan {r['t_start_to_plan_s_median']:.2f}x, cloud + detector + "
                     f"search {r['t_method_s_median']:.2f}x" if "t_start_to_plan_s_median" in r else "")
                  + f"). Stopping rule: {report['stopping_rule']}.")
+    failed = report.get("failed_graspable") or []
+    if failed:
+        lines.append("\nGraspable episodes that failed (each command reruns one alone, with its pictures):")
+        lines += [f"- {f['method']}, {f['object']} seed {f['seed']}: {f['reason']}. "
+                  f"`{rerun_command(f, report.get('rerun', ''))}`" for f in failed]
     det = report.get("detector")
     if det:
         refined = f" refined by {det['refiner']}" if det.get("refiner") else ""
