@@ -213,6 +213,7 @@ def test_synthetic_labels_keep_the_search_the_shipped_data_was_made_with():
     assert LABEL_SEARCH.depth_weight == 0 and LABEL_SEARCH.axis_weight == 0 == LABEL_SEARCH.top_face_axis_weight
     assert LABEL_SEARCH.min_pad_overlap == -np.inf  # the pad-overlap filter came after that data
     assert not LABEL_SEARCH.jaws_clear and GraspSearchSettings().jaws_clear  # so did the wall-between-jaws check
+    assert LABEL_SEARCH.landing_depth == 0 < GraspSearchSettings().landing_depth  # and the landing check
 
 
 def test_a_re_pick_skips_grasps_like_the_one_that_failed():
@@ -332,3 +333,19 @@ def test_footprint_centre_finds_the_middle_of_a_box_seen_from_one_side():
     assert c.shape == (3,)
     np.testing.assert_allclose(c[:2], centre[:2], atol=0.002)
     assert footprint_centre(p_W[:2]).shape == (3,)  # too few points for axes: their mean
+
+
+def test_a_finger_coming_down_on_the_object_is_told_from_one_beside_it():
+    """A 19 cm bottle-sized box closed along its length from above (fingertips 3 mm over its
+    top) has the box right under both fingers; closed across its 8 cm width, with the pads
+    beside it, nothing is under them (the floor is not in the cloud)."""
+    from fvitgrasp.sim.grasping import fingers_land_on_points
+
+    cloud = _box_cloud(size=(0.19, 0.08, 0.05), centre=(0.5, 0.0, 0.025))
+    tip_to_pads = WSG_50.contact_length / 2
+    along = _top_down([0.5, 0.0, 0.05 + 0.003 + tip_to_pads])            # tips 3 mm above the top
+    across = _top_down([0.5, 0.0, 0.02], closing_W=(0.0, 1.0, 0.0))      # pads beside the sides
+    lands = fingers_land_on_points(np.stack([along, across]), cloud, WSG_50, depth=0.02)
+    assert lands.tolist() == [True, False]
+    # only what lies within the depth counts: 3 mm of air is inside 2 cm, not inside 2 mm
+    assert not fingers_land_on_points(along[None], cloud, WSG_50, depth=0.002)[0]

@@ -48,6 +48,9 @@ class GraspSearchSettings:
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.006           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # cloud extent between the fingers (m), see search_grasps
+    landing_depth: float = 0.02        # m beyond each open fingertip, in its footprint, that must hold
+                                       # no cloud point (else the finger comes down on the object,
+                                       # wider than the opening there, see fingers_land_on_points); 0: off
     top_down_weight: float = 0.5
     com_weight: float = 0.5            # ranking penalty per cm of lever arm to the footprint's centre
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
@@ -199,6 +202,12 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
       closes on two corners, a pivot: a thin box on edge (gelatin box, drop seed 4107) taken
       34 degrees off its narrow axis through its middle rather than along it 1.5 cm off it
       turned in the pads and fell out while carried.
+    * Candidates with cloud points (or ``context_W`` points) just beyond an open fingertip, in
+      that finger's footprint (``landing_depth``, :func:`fingers_land_on_points`), are
+      dropped: that finger comes down on the object, which is wider than the opening there,
+      instead of beside it. A mustard bottle lying 8 mm from a wall (drop seed 6402) had every
+      grasp across it blocked by the wall; the best left closed along its 19 cm length with
+      the fingertips a few millimetres above its top, caught nothing, three picks in a row.
     * Candidates whose pads reach less than ``min_grip_depth`` below the object's top
       between the fingers (:func:`grip_depth`) pay ``depth_weight`` per cm short.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
@@ -276,6 +285,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         idx = candidates[start:start + step]
         checked[idx] = True
         idx = idx[closing_extent(grasps.X_WG[idx], p_W, gripper) >= s.min_width]
+        if s.landing_depth > 0 and len(idx):
+            seen = p_W if context_W is None or not len(context_W) else np.concatenate([p_W, context_W])
+            idx = idx[~fingers_land_on_points(grasps.X_WG[idx], seen, gripper, s.landing_depth)]
         if context_W is not None and len(context_W) and len(idx):
             idx = idx[~gripper_hits_points(grasps.X_WG[idx], context_W, gripper,
                                            scenario.gripper.pregrasp_distance)]
@@ -302,7 +314,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     reason = ""
     if not feasible.any():
         reason = (f"all {K} antipodal grasps collide with the bins, approach from below, "
-                  f"close above the object or hold only one visible face "
+                  f"close above the object, come down on it or hold only one visible face "
                   f"({grasps.summary()})")
     return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
 
@@ -397,6 +409,24 @@ def gripper_hits_points(X_WG: np.ndarray, points_W: np.ndarray, gripper: Gripper
     P = points_in_G(X_WG, points_W)
     hit = np.zeros(len(X_WG), dtype=bool)
     for lo, hi in gripper.swept_collision_boxes(approach_distance):
+        hit |= np.all((P >= lo) & (P <= hi), axis=2).any(axis=1)
+    return hit
+
+
+def fingers_land_on_points(X_WG: np.ndarray, points_W: np.ndarray, gripper: GripperSpec,
+                           depth: float) -> np.ndarray:
+    """(K,) whether any of ``points_W`` lies within ``depth`` (m) beyond either fully open
+    fingertip along the approach, inside that finger's footprint (its x_G and z_G extent).
+
+    A finger beside the object has free space below its tip (the floor is cropped from the
+    cloud); one with the object right under it comes down on the object, which then is
+    wider than the opening at the fingers' height, and the jaws close on nothing or on an
+    edge. The finger boxes themselves are already kept off the cloud; this looks past them."""
+    P = points_in_G(X_WG, points_W)
+    hit = np.zeros(len(X_WG), dtype=bool)
+    for lo, hi in gripper.finger_boxes():
+        lo, hi = lo.copy(), hi.copy()
+        lo[1], hi[1] = gripper.finger_tip_y, gripper.finger_tip_y + depth
         hit |= np.all((P >= lo) & (P <= hi), axis=2).any(axis=1)
     return hit
 

@@ -172,11 +172,12 @@ class SceneLabels:
 #: The grasp search the labels come from: every feasible candidate is checked, with the
 #: settings the shipped ``drake-bin`` data was generated with (fixed seed count, no
 #: upward-face seeds, 3 mm clearance, no depth or axis terms, no pad-overlap filter, bin walls
-#: between the jaws not checked, the lever arm taken about the cloud's mean), so the documented commands remake that data draw for draw
+#: between the jaws not checked, the lever arm taken about the cloud's mean, fingers landing on
+#: the object not checked), so the documented commands remake that data draw for draw
 #: while the episodes' search moves on.
 LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
                                    depth_weight=0.0, axis_weight=0.0, top_face_axis_weight=0.0, min_pad_overlap=-np.inf, jaws_clear=False,
-                                   near_wall_weight=0.0)
+                                   near_wall_weight=0.0, landing_depth=0.0)
 
 
 def jaw_corners_W(X_WG: np.ndarray, width: np.ndarray, gripper: GripperSpec = WSG_50,
