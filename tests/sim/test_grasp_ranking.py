@@ -349,3 +349,14 @@ def test_a_finger_coming_down_on_the_object_is_told_from_one_beside_it():
     assert lands.tolist() == [True, False]
     # only what lies within the depth counts: 3 mm of air is inside 2 cm, not inside 2 mm
     assert not fingers_land_on_points(along[None], cloud, WSG_50, depth=0.002)[0]
+
+
+def test_candidates_landing_on_the_object_go_after_every_other_feasible_one():
+    from fvitgrasp.sim.grasping import feasible_first
+
+    feasible = np.array([True, True, False, True, True, False])
+    lands = np.array([True, False, False, False, True, True])
+    score = np.array([5.0, 1.0, 9.0, 3.0, 4.0, 8.0])
+    # feasible and clear by score (3, 1), then feasible but landing by score (0, 4), then the rest
+    assert feasible_first(feasible, lands, score).tolist() == [3, 1, 0, 4, 2, 5]
+    assert feasible_first(feasible, np.zeros(6, bool), score).tolist() == [0, 4, 3, 1, 2, 5]

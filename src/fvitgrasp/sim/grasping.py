@@ -48,9 +48,10 @@ class GraspSearchSettings:
     min_top_down: float = 0.2          # y_G . (-z_W): reject approaches from the side / below
     clearance: float = 0.006           # Drake-side minimum distance gripper <-> bins (m)
     min_width: float = 0.012           # cloud extent between the fingers (m), see search_grasps
-    landing_depth: float = 0.02        # m beyond each open fingertip, in its footprint, that must hold
-                                       # no cloud point (else the finger comes down on the object,
-                                       # wider than the opening there, see fingers_land_on_points); 0: off
+    landing_depth: float = 0.02        # m beyond each open fingertip, in its footprint, where a cloud
+                                       # point means the finger comes down on the object (wider than the
+                                       # opening there, see fingers_land_on_points): such candidates
+                                       # are tried after every other feasible one; 0: off
     top_down_weight: float = 0.5
     com_weight: float = 0.5            # ranking penalty per cm of lever arm to the footprint's centre
     level_weight: float = 0.5          # ranking penalty for a tilted closing axis, |x_G . z_W|
@@ -84,6 +85,7 @@ class GraspSearchResult:
                                          # checked (the search stopped, see max_feasible)
     reason: str = ""                     # why nothing is feasible (empty when something is)
     rank_score: np.ndarray | None = None  # (K,) the score the candidates are ordered by
+    lands: np.ndarray | None = None       # (K,) a fingertip comes down on the object (tried last)
 
     @property
     def X_WG(self) -> np.ndarray:
@@ -203,11 +205,15 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
       34 degrees off its narrow axis through its middle rather than along it 1.5 cm off it
       turned in the pads and fell out while carried.
     * Candidates with cloud points (or ``context_W`` points) just beyond an open fingertip, in
-      that finger's footprint (``landing_depth``, :func:`fingers_land_on_points`), are
-      dropped: that finger comes down on the object, which is wider than the opening there,
+      that finger's footprint (``landing_depth``, :func:`fingers_land_on_points`), go after
+      every other feasible one (:func:`feasible_first`), and the stopping rule does not count
+      them: that finger comes down on the object, which is wider than the opening there,
       instead of beside it. A mustard bottle lying 8 mm from a wall (drop seed 6402) had every
       grasp across it blocked by the wall; the best left closed along its 19 cm length with
       the fingertips a few millimetres above its top, caught nothing, three picks in a row.
+      They are kept as a last resort, not dropped: such a pick that closes on nothing can
+      still nudge the object off the wall for the next (drop seed 6502, a mustard bottle with
+      nothing else feasible).
     * Candidates whose pads reach less than ``min_grip_depth`` below the object's top
       between the fingers (:func:`grip_depth`) pay ``depth_weight`` per cm short.
     * Feasible candidates are re-ranked by the sampler's score minus ``com_weight`` times
@@ -275,11 +281,12 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     clearance = np.full(K, -np.inf)
     grasp_clearance = np.full(K, -np.inf)  # at the grasp pose alone (the planner's tightest IK)
     checked = np.zeros(K, dtype=bool)
+    lands = np.zeros(K, dtype=bool)  # a fingertip comes down on the object: tried last
     reach = max(0.02, s.free_clearance + 0.005)
     wanted = K if s.max_feasible is None else max(1, int(s.max_feasible))
-    # The checks run best ranked first, a few at a time, and stop once ``wanted`` passed:
-    # the ranking does not depend on them, so the first ``wanted`` feasible candidates are
-    # the same as when every candidate is checked.
+    # The checks run best ranked first, a few at a time, and stop once ``wanted`` passed
+    # without landing on the object: the ranking does not depend on the checks, so those
+    # ``wanted`` are the same as when every candidate is checked.
     step = max(4, min(wanted, 16))
     for start in range(0, len(candidates), step):
         idx = candidates[start:start + step]
@@ -287,7 +294,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         idx = idx[closing_extent(grasps.X_WG[idx], p_W, gripper) >= s.min_width]
         if s.landing_depth > 0 and len(idx):
             seen = p_W if context_W is None or not len(context_W) else np.concatenate([p_W, context_W])
-            idx = idx[~fingers_land_on_points(grasps.X_WG[idx], seen, gripper, s.landing_depth)]
+            lands[idx] = fingers_land_on_points(grasps.X_WG[idx], seen, gripper, s.landing_depth)
         if context_W is not None and len(context_W) and len(idx):
             idx = idx[~gripper_hits_points(grasps.X_WG[idx], context_W, gripper,
                                            scenario.gripper.pregrasp_distance)]
@@ -298,25 +305,34 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
             grasp_clearance[idx] = checker.clearance(X, max_distance=reach)
             clearance[idx] = np.minimum(grasp_clearance[idx], checker.clearance(X_pre, max_distance=reach))
             feasible[idx] = clearance[idx] >= s.clearance
-        if feasible.sum() >= wanted:
+        if (feasible & ~lands).sum() >= wanted:
             break
     clearance[~checked] = np.nan
-    order = np.argsort(-np.where(feasible, rank_score, -np.inf), kind="stable")
+    order = feasible_first(feasible, lands, rank_score)
     # The planner tries the first ``planner_tries`` best first; among them, a grasp the IK can
     # reach without its distance constraint goes before a nearly as good one beside a wall
     # (whose constrained solve costs up to ~40x more). Only those are reordered, so they stay
     # the same set as when every candidate is checked.
-    top = order[: min(s.planner_tries, wanted, int(feasible.sum()))]
+    n_good = int((feasible & ~lands).sum())
+    top = order[: min(s.planner_tries, wanted, n_good or int(feasible.sum()))]
     near = grasp_clearance[top] < s.free_clearance
     order[: len(top)] = top[np.argsort(-(rank_score[top] - s.near_wall_weight * near), kind="stable")]
     grasps = _reorder(grasps, order)
-    feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]
+    feasible, clearance, rank_score, lands = feasible[order], clearance[order], rank_score[order], lands[order]
     reason = ""
     if not feasible.any():
         reason = (f"all {K} antipodal grasps collide with the bins, approach from below, "
-                  f"close above the object, come down on it or hold only one visible face "
+                  f"close above the object or hold only one visible face "
                   f"({grasps.summary()})")
-    return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
+    return GraspSearchResult(grasps, feasible, clearance, reason, rank_score, lands)
+
+
+def feasible_first(feasible: np.ndarray, lands: np.ndarray, rank_score: np.ndarray) -> np.ndarray:
+    """The order the planner takes candidates in: the feasible ones best ranked first, those
+    with a fingertip coming down on the object (``lands``) after every other feasible one,
+    then the rest in their own order."""
+    group = np.where(feasible, np.where(lands, 1, 0), 2)
+    return np.lexsort((np.where(feasible, -rank_score, 0.0), group))
 
 
 def seed_counts(n_points: int, s: GraspSearchSettings) -> tuple[int, int]:
