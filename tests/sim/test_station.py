@@ -152,6 +152,33 @@ def test_ik_keeps_the_distance_bound_when_the_unconstrained_answer_is_too_close(
     assert planner.solve_ik(clear, home, min_distance=0.01) is not None and planner.n_ik - n0 == 1
 
 
+def test_ik_keeps_the_cheap_answer_when_it_holds_the_bound_and_the_constrained_solve_stops_short(
+        drake_models, scenario, monkeypatch):
+    """Between the bound and the bound plus the constraint's influence distance the cheap
+    answer is feasible, hence also the constrained optimum: a constrained solve that stops
+    short (SNOPT's iteration limit) must not turn it into "no configuration"; below the bound
+    nothing is returned."""
+    from fvitgrasp.sim.planner import IK_INFLUENCE_DISTANCE, MotionPlanner
+
+    planner = MotionPlanner(scenario)
+    home = np.array(scenario.iiwa_home)
+    target = planner.X_WG(home + np.array([0.3, 0.2, 0.0, 0.2, 0.0, -0.2, 0.3]))
+    q_free = planner.solve_ik(target, home, min_distance=None)
+    assert q_free is not None
+    real = planner._solve_ik
+
+    def constrained_fails(X, q_seed, q_guess, pos_tol, theta_tol, min_distance, width, **kw):
+        return None if min_distance is not None else real(X, q_seed, q_guess, pos_tol, theta_tol, None, width)
+
+    monkeypatch.setattr(planner, "_solve_ik", constrained_fails)
+    bound = 0.003
+    monkeypatch.setattr(planner, "min_distance", lambda q, width=None, max_distance=0.05: bound + 0.5 * IK_INFLUENCE_DISTANCE)
+    q = planner.solve_ik(target, home, min_distance=bound)
+    assert q is not None and np.allclose(q, q_free, atol=1e-6)
+    monkeypatch.setattr(planner, "min_distance", lambda q, width=None, max_distance=0.05: bound - 0.001)
+    assert planner.solve_ik(target, home, min_distance=bound) is None
+
+
 def test_a_distance_bounded_ik_stops_after_a_hundred_major_iterations(drake_models, scenario, monkeypatch):
     """A constrained IK that fails ran on for up to 0.2 s (SNOPT's default 1000 major
     iterations) where one that succeeds converges in a few: the distance-bounded solves stop at

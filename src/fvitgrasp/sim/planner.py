@@ -242,7 +242,10 @@ class MotionPlanner:
         ``min_distance`` plus the constraint's influence distance apart -- there Drake's
         constraint (a smoothed max of penalties over the pairs closer than that) is exactly
         zero with zero gradient, so the constrained problem has the same optimum; otherwise the
-        constrained problem is solved, started from it. When the unconstrained solve finds
+        constrained problem is solved, started from it; when that solve stops short (its
+        iteration limit) while the answer it started from keeps ``min_distance`` (closer than
+        the influence distance, not closer than the bound), that answer stands: it is feasible,
+        so it is the constrained optimum as well. When the unconstrained solve finds
         nothing, the constrained one (whose feasible set is a subset) is not tried: an
         unreachable candidate costs one cheap solve.
 
@@ -256,9 +259,15 @@ class MotionPlanner:
         if q is None or min_distance is None:
             return q
         clear = min_distance + IK_INFLUENCE_DISTANCE
-        if self.min_distance(q, width, max_distance=clear + 0.01) >= clear:
+        distance = self.min_distance(q, width, max_distance=clear + 0.01)
+        if distance >= clear:
             return q
-        return self._solve_ik(X_WG_target, q_seed, q, pos_tol, theta_tol, min_distance, width)
+        constrained = self._solve_ik(X_WG_target, q_seed, q, pos_tol, theta_tol, min_distance, width)
+        if constrained is None and distance >= min_distance:
+            # the solver stopped short, but the answer it started from keeps the bound: it is
+            # the constrained problem's optimum too (the bound only takes answers away)
+            return q
+        return constrained
 
     def _relieve_wrist(self, X_WG_target: np.ndarray, q_seed: np.ndarray, q: np.ndarray,
                        min_distance: float | None, width: float) -> np.ndarray | None:
