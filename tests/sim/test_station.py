@@ -155,9 +155,8 @@ def test_ik_keeps_the_distance_bound_when_the_unconstrained_answer_is_too_close(
 def test_ik_keeps_the_cheap_answer_when_it_holds_the_bound_and_the_constrained_solve_stops_short(
         drake_models, scenario, monkeypatch):
     """Between the bound and the bound plus the constraint's influence distance the cheap
-    answer is feasible, hence also the constrained optimum: a constrained solve that stops
-    short (SNOPT's iteration limit) must not turn it into "no configuration"; below the bound
-    nothing is returned."""
+    answer keeps the bound: a constrained solve that stops short (SNOPT's iteration limit)
+    must not turn it into "no configuration"; below the bound nothing is returned."""
     from fvitgrasp.sim.planner import IK_INFLUENCE_DISTANCE, MotionPlanner
 
     planner = MotionPlanner(scenario)

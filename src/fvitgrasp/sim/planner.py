@@ -244,8 +244,10 @@ class MotionPlanner:
         zero with zero gradient, so the constrained problem has the same optimum; otherwise the
         constrained problem is solved, started from it; when that solve stops short (its
         iteration limit) while the answer it started from keeps ``min_distance`` (closer than
-        the influence distance, not closer than the bound), that answer stands: it is feasible,
-        so it is the constrained optimum as well. When the unconstrained solve finds
+        the influence distance, not closer than the bound), that answer stands: it keeps the
+        bound the constraint stands for, and it is the best pose-matching answer near the seed
+        (Drake's smooth over-max of the pairs' penalties is conservative and can refuse such an
+        answer when several pairs are near the bound). When the unconstrained solve finds
         nothing, the constrained one (whose feasible set is a subset) is not tried: an
         unreachable candidate costs one cheap solve.
 
@@ -264,8 +266,7 @@ class MotionPlanner:
             return q
         constrained = self._solve_ik(X_WG_target, q_seed, q, pos_tol, theta_tol, min_distance, width)
         if constrained is None and distance >= min_distance:
-            # the solver stopped short, but the answer it started from keeps the bound: it is
-            # the constrained problem's optimum too (the bound only takes answers away)
+            # the solver stopped short, but the answer it started from keeps the bound
             return q
         return constrained
 
