@@ -179,3 +179,20 @@ def test_a_re_pick_tips_first_only_an_object_too_long_to_close_on_along_its_wall
         assert ep.tip(np.zeros((40, 3)), "bin1", 0.0, before_repick=before_repick) is False  # the stub never plans
         assert (len(planned) > n) == plans, (along, top, before_repick)
     assert [t["planned"] for t in ep.rec.tips] == [False, False, False] and ep.rec.n_tips == 0
+
+
+def test_by_a_corner_the_press_moves_along_the_wall_until_the_palm_fits():
+    """The palm (14.6 cm) lies along the blocking wall: pressed at the middle of a can lying
+    along bin1's +y wall (y = 0.265) by the corner with its +x wall (x = 0.775), it would
+    reach 8 mm into that wall; the press moves away from the corner, staying on the object."""
+    from fvitgrasp.geometry.gripper import WSG_50
+
+    s = TipSettings()
+    half_palm = WSG_50.body_size[0] / 2
+    corner = tip_move(_box_points((0.665, 0.765), (0.265 - 0.008 - 0.066, 0.265 - 0.008), 0.066), BIN, s)
+    assert corner.wall == "bin1's +y wall"
+    x_press = corner.poses[2][0, 3]
+    assert x_press + half_palm <= 0.775 - s.palm_clearance + 1e-9  # the palm ends inside the +x wall
+    assert 0.665 + s.inset - 1e-9 <= x_press < 0.715                 # on the can, off its middle (0.715)
+    middle = tip_move(_box_points((0.53, 0.63), (0.265 - 0.008 - 0.066, 0.265 - 0.008), 0.066), BIN, s)
+    assert middle.poses[2][0, 3] == pytest.approx(0.58, abs=1e-9)   # room for the palm: the middle

@@ -18,7 +18,9 @@ The move, from the look's sparse points of the object (no model of it):
 - the *pivot* is the object's bottom edge on the room side (the far side from that wall),
   along the wall, on the floor;
 - the closed fingertips come down on the object's top a little inside that edge
-  (``inset``), pressed ``press`` below the surface the camera saw there, and sweep along
+  (``inset``), at the middle of the object along the wall or, by a corner, as far from the
+  corner's other wall as the palm needs (``palm_clearance``), pressed ``press`` below the
+  surface the camera saw there, and sweep along
   a circle about the pivot, staying vertical, through ``sweep_deg``: friction at the
   fingertips rolls the object over the pivot, away from the wall; then they rise.
 
@@ -52,7 +54,8 @@ class TipSettings:
     after a pick that did not hold, a blocked object longer than this along the wall is
     tipped before the next pick (the pads' gap less 10 mm: nothing closes on it along the
     wall either, so the grasps found beside the wall pinch edges); a shorter one is picked
-    again as it lies."""
+    again as it lies. ``palm_clearance`` (m): the palm, which lies along the wall, ends this far
+    inside the walls across it (the press moves along the wall, on the object, for that)."""
 
     max_wall_gap: float = 0.025
     inset: float = 0.015
@@ -62,6 +65,7 @@ class TipSettings:
     approach_height: float = 0.08
     lift_height: float = 0.10
     repick_along_wall: float = 0.105
+    palm_clearance: float = 0.01
 
     def __post_init__(self) -> None:
         if not self.press_depths:
@@ -128,6 +132,27 @@ def blocking_wall(points_W: np.ndarray, spec: BinSpec, max_gap: float = TipSetti
     return min(walls, key=lambda w: w[0]) if walls else None
 
 
+def _press_along_wall(along: np.ndarray, spec: BinSpec, t: np.ndarray, gripper, s: TipSettings) -> float:
+    """Where along the wall (the coordinate ``p . t``) the fingertips press: the middle of the
+    object's extent along it, moved towards the bin's middle as far as needed for the palm,
+    which lies along the wall (``gripper.body_size[0]``, 14.6 cm for the WSG 50), to end
+    ``s.palm_clearance`` inside the bin's walls across that direction, but no further than
+    ``s.inset`` from the object's end. A soup can lying along a wall by the bin's corner
+    (drop seed 6507) was pressed at its middle, 7.3 cm from that corner's other wall, with
+    the palm 7 mm into it: no arm pose reached the press, and nothing else could grasp it."""
+    middle = 0.5 * float(along.min() + along.max())
+    X_WB = spec.X_WB()
+    axis = int(np.argmax(np.abs(X_WB[:3, :2].T @ t)))  # the bin's x or y axis along the wall
+    centre = float(X_WB[:3, 3] @ t)
+    room = spec.inner_size[axis] / 2 - gripper.body_size[0] / 2 - s.palm_clearance
+    lo, hi = centre - room, centre + room            # where the palm's middle fits
+    first, last = float(along.min()) + s.inset, float(along.max()) - s.inset
+    if lo <= middle <= hi or first > last:
+        return middle
+    target = min(max(middle, lo), hi)
+    return min(max(target, first), last)
+
+
 def _X_WG_at(tip_centre_W: np.ndarray, along_wall_W: np.ndarray, finger_tip_y: float) -> np.ndarray:
     """The gripper pointing straight down (approach +y_G = -z_W), closing axis along the
     wall, with the middle of its fingertips at ``tip_centre_W``."""
@@ -163,7 +188,7 @@ def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None =
         return None
     height = float(under[:, 2].max()) - floor_z
     along = pts @ t
-    pivot = edge * d + 0.5 * (along.min() + along.max()) * t
+    pivot = edge * d + _press_along_wall(along, spec, t, gripper, s) * t
     pivot[2] = floor_z
     up = np.array([0.0, 0.0, 1.0])
     r_d, r_z = -s.inset, height - press  # the fingertips' centre about the pivot: (along d, up)
