@@ -380,8 +380,7 @@ def footprint_centre(p_W: np.ndarray) -> np.ndarray:
     turned towards it, so the mean leans towards the camera. Over 48 settled whole-bin drops
     of the six objects (seeds 7100-7107) the mean of the bin's cloud lay 12 mm (median; 23 mm
     at the 90th percentile, 21 mm for the mustard bottle and the cracker box) from the true
-    centre of mass horizontally, this middle 1.4 mm (2.8 mm). A 17 cm sugar box held 1 cm off
-    its middle turned about the closing axis while lifted and fell out (drop seed 6302)."""
+    centre of mass horizontally, this middle 1.4 mm (2.8 mm)."""
     p = np.asarray(p_W, dtype=float)
     xy = p[:, :2]
     mean = xy.mean(axis=0)
