@@ -141,12 +141,24 @@ def test_a_hybrid_re_pick_searches_the_whole_bin(drake_models, monkeypatch):
     assert rec.n_region_fallbacks == 1
 
 
+def _lever_arm_about_the_mean(monkeypatch) -> None:
+    """The lever-arm term's centre as it was before ``footprint_centre``: the points' mean.
+    The scenes of the tests that use it were traced with it; the better centre ranks other
+    candidates first there, and the case they reproduce no longer arises."""
+    import fvitgrasp.sim.grasping as grasping
+
+    monkeypatch.setattr(grasping, "footprint_centre", lambda p_W: np.asarray(p_W, dtype=float).mean(axis=0))
+
+
 @pytest.mark.slow
-def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models):
+def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models, monkeypatch):
     """A cracker box standing on end (21 cm tall); the rectangle is the one the first shipped
     detector gave on this scene. The lift height came from the searched cloud, for the
     hybrid the detected region only (the top face): the box's bottom, 20 cm lower, caught
-    on bin1's wall and the box fell over ("pick attempt 2: ungraspable")."""
+    on bin1's wall and the box fell over ("pick attempt 2: ungraspable"). With the lever arm
+    about the footprint's middle the region's three best candidates do not plan here and the
+    whole bin's pick holds: the region's own pick is what this test needs, so the mean."""
+    _lever_arm_about_the_mean(monkeypatch)
     rec = _whole_bin_hybrid_episode("003_cracker_box", 605, [257.87, 228.65, -0.36, 63.42, 12.58])
     assert rec.object_extents["height_m"] > 0.2  # standing on end, as dropped
     assert rec.success and rec.n_attempts == 1, rec.reason
@@ -189,13 +201,16 @@ def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models,
 
 
 @pytest.mark.slow
-def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models):
+def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models, monkeypatch):
     """A mustard bottle standing 6 cm past bin1's centre: the search's 8 best candidates all
     approach tilted by 30 or 60 degrees, and the arm reaches none of their pre-grasps
     ("no feasible motion plan ... inverse kinematics found no pregrasp configuration", for
     both methods). When nothing plans, the whole bin is searched again for straight-down
-    approaches only, and one of those plans."""
+    approaches only, and one of those plans. (With the lever arm about the footprint's
+    middle one of the first 8 plans already: the scene is reproduced with the mean.)"""
     import dataclasses
+
+    _lever_arm_about_the_mean(monkeypatch)
 
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeTools, run_episode
     from fvitgrasp.sim.scenario import Scenario
