@@ -85,7 +85,6 @@ class GraspSearchResult:
                                          # checked (the search stopped, see max_feasible)
     reason: str = ""                     # why nothing is feasible (empty when something is)
     rank_score: np.ndarray | None = None  # (K,) the score the candidates are ordered by
-    lands: np.ndarray | None = None       # (K,) a fingertip comes down on the object (tried last)
 
     @property
     def X_WG(self) -> np.ndarray:
@@ -282,6 +281,7 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     grasp_clearance = np.full(K, -np.inf)  # at the grasp pose alone (the planner's tightest IK)
     checked = np.zeros(K, dtype=bool)
     lands = np.zeros(K, dtype=bool)  # a fingertip comes down on the object: tried last
+    seen = p_W if context_W is None or not len(context_W) else np.concatenate([p_W, context_W])
     reach = max(0.02, s.free_clearance + 0.005)
     wanted = K if s.max_feasible is None else max(1, int(s.max_feasible))
     # The checks run best ranked first, a few at a time, and stop once ``wanted`` passed
@@ -292,9 +292,6 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
         idx = candidates[start:start + step]
         checked[idx] = True
         idx = idx[closing_extent(grasps.X_WG[idx], p_W, gripper) >= s.min_width]
-        if s.landing_depth > 0 and len(idx):
-            seen = p_W if context_W is None or not len(context_W) else np.concatenate([p_W, context_W])
-            lands[idx] = fingers_land_on_points(grasps.X_WG[idx], seen, gripper, s.landing_depth)
         if context_W is not None and len(context_W) and len(idx):
             idx = idx[~gripper_hits_points(grasps.X_WG[idx], context_W, gripper,
                                            scenario.gripper.pregrasp_distance)]
@@ -305,6 +302,9 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
             grasp_clearance[idx] = checker.clearance(X, max_distance=reach)
             clearance[idx] = np.minimum(grasp_clearance[idx], checker.clearance(X_pre, max_distance=reach))
             feasible[idx] = clearance[idx] >= s.clearance
+            passed = idx[feasible[idx]]
+            if s.landing_depth > 0 and len(passed):
+                lands[passed] = fingers_land_on_points(grasps.X_WG[passed], seen, gripper, s.landing_depth)
         if (feasible & ~lands).sum() >= wanted:
             break
     clearance[~checked] = np.nan
@@ -318,13 +318,13 @@ def search_grasps(p_W: np.ndarray, n_W: np.ndarray, scenario: Scenario, bin_name
     near = grasp_clearance[top] < s.free_clearance
     order[: len(top)] = top[np.argsort(-(rank_score[top] - s.near_wall_weight * near), kind="stable")]
     grasps = _reorder(grasps, order)
-    feasible, clearance, rank_score, lands = feasible[order], clearance[order], rank_score[order], lands[order]
+    feasible, clearance, rank_score = feasible[order], clearance[order], rank_score[order]
     reason = ""
     if not feasible.any():
         reason = (f"all {K} antipodal grasps collide with the bins, approach from below, "
                   f"close above the object or hold only one visible face "
                   f"({grasps.summary()})")
-    return GraspSearchResult(grasps, feasible, clearance, reason, rank_score, lands)
+    return GraspSearchResult(grasps, feasible, clearance, reason, rank_score)
 
 
 def feasible_first(feasible: np.ndarray, lands: np.ndarray, rank_score: np.ndarray) -> np.ndarray:

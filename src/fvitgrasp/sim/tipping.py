@@ -147,10 +147,9 @@ def _press_along_wall(along: np.ndarray, spec: BinSpec, t: np.ndarray, gripper, 
     room = spec.inner_size[axis] / 2 - gripper.body_size[0] / 2 - s.palm_clearance
     lo, hi = centre - room, centre + room            # where the palm's middle fits
     first, last = float(along.min()) + s.inset, float(along.max()) - s.inset
-    if lo <= middle <= hi or first > last:
+    if first > last:  # too short to stay inside its ends: its middle
         return middle
-    target = min(max(middle, lo), hi)
-    return min(max(target, first), last)
+    return min(max(min(max(middle, lo), hi), first), last)
 
 
 def _X_WG_at(tip_centre_W: np.ndarray, along_wall_W: np.ndarray, finger_tip_y: float) -> np.ndarray:
