@@ -233,7 +233,9 @@ def test_a_standing_cracker_box_keeps_its_top_face(drake_models, monkeypatch):
     above it. Cropped at the rim, its cloud had the side faces only: the best candidates had
     no IK solution and the next, straight down, saw 13 mm of cloud between the pads; they
     closed on the box's top edge and knocked it flat ("pick attempt 2: ungraspable"). The
-    crop now reaches 5 cm above the rim (``CloudSettings.above_rim``) and the box is picked."""
+    crop now reaches 5 cm above the rim (``CloudSettings.above_rim``) and the box is picked.
+    The drop ends at 1.5 s as when this was traced (``max_settle_time``): the box still
+    rocked then, and settled on until calm it stands a little differently."""
     import dataclasses
 
     import fvitgrasp.sim.perception as perception
@@ -241,7 +243,8 @@ def test_a_standing_cracker_box_keeps_its_top_face(drake_models, monkeypatch):
     from fvitgrasp.sim.scenario import Scenario
 
     scenario = Scenario("003_cracker_box", 5802)
-    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
+    scenario = dataclasses.replace(scenario, drop=dataclasses.replace(
+        scenario.drop, distribution="whole-bin", max_settle_time=scenario.drop.settle_time))
     tools = EpisodeTools(scenario)
     rec = run_episode(scenario, tools=tools)
     assert rec.object_extents["height_m"] > 0.21 and not rec.ungraspable  # on end; its top seen

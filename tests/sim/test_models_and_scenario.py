@@ -125,6 +125,8 @@ def test_scenario_yaml_round_trip(tmp_path):
         (lambda d: d["drop"].update(height="high"), r"scenario\.drop\.height: expected a number"),
         (lambda d: d["bins"][0]["pose"].pop("xyz"), r"bins\[0\]\.pose: missing required key 'xyz'"),
         (lambda d: d.update(object="banana"), r"unknown object 'banana'"),
+        (lambda d: d["drop"].update(max_settle_time=1.0), r"drop\.max_settle_time must be >= drop\.settle_time"),
+        (lambda d: d["drop"].update(rest_speed=0), r"drop\.rest_speed must be a finite number > 0"),
     ],
 )
 def test_scenario_bad_keys_name_the_path(edit, match):

@@ -51,6 +51,32 @@ def test_drop_is_seeded_and_lands_in_the_first_bin(drake_models, scenario, settl
     assert not object_in_bin(scenario, "bin2", settled)
 
 
+def test_a_drop_still_rocking_at_the_settle_time_is_simulated_on_until_it_rests(drake_models):
+    """A soup can dropped by whole-bin seed 6708 balances on its rim at 1.5 s and topples at
+    1.8 s. Ended at 1.5 s, the station started it there at rest, it fell while the camera
+    looked and rolled 10 cm before the gripper closed beside it. The drop now ends lying: a
+    scene started from that pose at rest stays where the camera sees it."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from fvitgrasp.sim.scenario import DropSpec
+    from fvitgrasp.sim.station import add_scene, settle_object
+
+    scenario = Scenario("005_tomato_soup_can", 6708, drop=DropSpec(distribution="whole-bin"))
+    X_WO = settle_object(scenario)
+    assert X_WO[2, 3] < 0.05  # lying (its axis horizontal, 3.4 cm radius), not on its rim (6.4 cm)
+    builder = DiagramBuilder()
+    handles = add_scene(builder, scenario, X_WO=X_WO, with_robot=False)
+    sim = Simulator(builder.Build())
+    ctx = handles.plant.GetMyContextFromRoot(sim.get_mutable_context())
+    sim.AdvanceTo(0.2)  # the look
+    p_look = handles.plant.EvalBodyPoseInWorld(ctx, handles.object_body).translation()
+    sim.AdvanceTo(3.0)  # about when the fingers close
+    p_grasp = handles.plant.EvalBodyPoseInWorld(ctx, handles.object_body).translation()
+    assert np.linalg.norm(p_grasp - p_look) < 0.003
+    assert np.linalg.norm(p_look - X_WO[:3, 3]) < 0.003
+
+
 def test_station_renders_both_cameras(running_station, scenario):
     from fvitgrasp.sim.perception import render
 

@@ -149,6 +149,13 @@ class DropSpec:
     - ``"whole-bin"``: uniform over every position at which the rotated object's footprint
       (its collision box turned by the drawn rotation) fits inside the bin's interior with
       ``wall_clearance`` (m) to spare, so objects land against walls and in corners as well.
+
+    The drop is over when the object is calm: speed below ``rest_speed`` (m/s) and spin below
+    ``rest_spin`` (rad/s) at three samples 0.1 s apart, the last at ``settle_time`` or later,
+    up to ``max_settle_time`` (s). An object still rocking on an edge at ``settle_time``
+    would otherwise start the station mid-fall (it starts at rest in the pose the drop ended
+    in): a soup can that toppled 0.3 s later (whole-bin drop seed 6708) was seen where it
+    then no longer was, and three picks closed on the floor beside it.
     """
 
     height: float = 0.15
@@ -156,6 +163,9 @@ class DropSpec:
     settle_time: float = 1.5
     distribution: str = "centre"
     wall_clearance: float = 0.005
+    rest_speed: float = 0.05
+    rest_spin: float = 1.0
+    max_settle_time: float = 5.0
 
     def __post_init__(self) -> None:
         if self.distribution not in DROP_DISTRIBUTIONS:
@@ -167,6 +177,13 @@ class DropSpec:
                 raise ScenarioError(f"drop.{name} must be a finite number >= 0 m, found {value}")
         if not (np.isfinite(self.settle_time) and self.settle_time > 0):
             raise ScenarioError(f"drop.settle_time must be > 0 s, found {self.settle_time}")
+        if not (np.isfinite(self.max_settle_time) and self.max_settle_time >= self.settle_time):
+            raise ScenarioError(f"drop.max_settle_time must be >= drop.settle_time ({self.settle_time} s), "
+                                f"found {self.max_settle_time}")
+        for name in ("rest_speed", "rest_spin"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ScenarioError(f"drop.{name} must be a finite number > 0, found {value}")
 
 
 @dataclass

@@ -231,15 +231,21 @@ def random_drop_pose(scenario: Scenario, rng: np.random.Generator) -> np.ndarray
     return X
 
 
+SETTLE_SAMPLE_PERIOD = 0.1  # s between the drop's calm checks (DropSpec)
+SETTLE_CALM_SAMPLES = 3
+
+
 def settle_object(scenario: Scenario) -> np.ndarray:
     """Drop the object (seeded random pose) into the first bin and simulate until it rests.
 
     Only the bins and the object are simulated (no robot), for ``scenario.drop.settle_time``
-    seconds. Returns the final X_WO (4x4).
+    seconds and on, while it is not calm, up to ``drop.max_settle_time`` (see
+    :class:`~fvitgrasp.sim.scenario.DropSpec`). Returns the final X_WO (4x4).
     """
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
+    drop = scenario.drop
     rng = np.random.default_rng(scenario.seed)
     X_drop = random_drop_pose(scenario, rng)
     builder = DiagramBuilder()
@@ -247,10 +253,22 @@ def settle_object(scenario: Scenario) -> np.ndarray:
     diagram = builder.Build()
     sim = Simulator(diagram)
     sim.Initialize()
-    sim.AdvanceTo(scenario.drop.settle_time)
-    plant_context = handles.plant.GetMyContextFromRoot(sim.get_context())
-    X = handles.plant.EvalBodyPoseInWorld(plant_context, handles.object_body).GetAsMatrix4()
-    return np.asarray(X)
+    plant, body = handles.plant, handles.object_body
+    plant_context = plant.GetMyContextFromRoot(sim.get_context())
+    # the checks fall on the same times of the (discrete) plant as one AdvanceTo(settle_time):
+    # a drop calm by then ends in the same pose as before the checks existed
+    t = max(0.0, drop.settle_time - (SETTLE_CALM_SAMPLES - 1) * SETTLE_SAMPLE_PERIOD)
+    calm: list[bool] = []
+    while True:
+        sim.AdvanceTo(t)
+        V = plant.EvalBodySpatialVelocityInWorld(plant_context, body)
+        calm.append(bool(np.linalg.norm(V.translational()) < drop.rest_speed
+                         and np.linalg.norm(V.rotational()) < drop.rest_spin))
+        done = t >= drop.settle_time - 1e-9 and all(calm[-SETTLE_CALM_SAMPLES:])
+        if done or t >= drop.max_settle_time - 1e-9:
+            break
+        t = min(t + SETTLE_SAMPLE_PERIOD, drop.max_settle_time)
+    return np.asarray(plant.EvalBodyPoseInWorld(plant_context, body).GetAsMatrix4())
 
 
 def build_scene_diagram(scenario: Scenario, X_WO: np.ndarray, *, with_robot: bool = True,
