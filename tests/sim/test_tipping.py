@@ -73,6 +73,24 @@ def test_no_wall_blocks_an_object_with_room_for_a_finger_beside_its_narrow_side(
     assert blocking_wall(free[:2], BIN) is None  # too few points to say
 
 
+def test_a_wall_with_room_for_a_finger_but_not_for_the_palm_blocks_the_object():
+    """A soup can lying 41 mm from the -y wall (seed 6804 after a first tip), its 6.7 cm
+    diameter across: a finger fits beside it, the 14.6 cm palm of a grasp across it does not."""
+    from fvitgrasp.geometry.gripper import WSG_50
+
+    y_wall = -0.265
+    can = _box_points((0.50, 0.60), (y_wall + 0.041, y_wall + 0.041 + 0.067), 0.067)
+    assert blocking_wall(can, BIN) is None  # fingers only: 41 mm > 25 mm
+    reach = WSG_50.body_size[0] / 2 + TipSettings().palm_clearance
+    gap, away, name = blocking_wall(can, BIN, palm_reach=reach)
+    assert name == "bin1's -y wall" and gap == pytest.approx(0.041, abs=1e-6)
+    move = tip_move(can, BIN)
+    assert move is not None and move.wall == name
+    # 55 mm from the wall the palm fits across it (73 + 10 mm from its middle, 33.5 + 55 mm away)
+    clear = _box_points((0.50, 0.60), (y_wall + 0.055, y_wall + 0.055 + 0.067), 0.067)
+    assert blocking_wall(clear, BIN, palm_reach=reach) is None and tip_move(clear, BIN) is None
+
+
 def test_whether_a_tipped_object_would_land_graspable():
     from fvitgrasp.geometry.gripper import WSG_50
 

@@ -96,8 +96,8 @@ def register(subparsers) -> None:
     p.add_argument("--objects", default=None,
                    help="comma-separated objects for --trials (default: all six)")
     p.add_argument("--method", default="geometric", choices=["geometric", "hybrid"],
-                   help="grasp method (default geometric: antipodal search on the whole cloud; "
-                        "hybrid: seeds only in the region --detector predicts)")
+                   help="grasp method (default geometric: antipodal search on the whole bin's cloud; "
+                        "hybrid: the cloud of only the region --detector predicts, searched the same way)")
     add_detector_arguments(p, detector_default=None)
     p.add_argument("--generate-dataset", type=Path, default=None, metavar="DIR",
                    help="render a synthetic Cornell-layout dataset into DIR instead of running episodes")

@@ -337,15 +337,18 @@ class _Episode:
         ``before_repick``: only an object also too long to be closed on along the wall
         (``TipSettings.repick_along_wall``): a grasp on it already failed to hold, and the
         ones the search finds beside such a wall pinch edges; and only one that would not land
-        wider than the gripper opens (:meth:`~fvitgrasp.sim.tipping.TipMove.lands_within`).
-        The scene is a new one after a tip: the grasps that failed before are forgotten."""
+        wider than the gripper opens (:meth:`~fvitgrasp.sim.tipping.TipMove.lands_within`),
+        and only one with no room for a finger beside it (a wall that leaves no room for the
+        palm alone blocks only when nothing else is left: that is the rule measured before a
+        re-pick). The scene is a new one after a tip: the grasps that failed before are forgotten."""
         from fvitgrasp.geometry.gripper import WSG_50
         from fvitgrasp.sim.tipping import tip_move
 
         s, rec = self.opts.tip, self.rec
         if s is None or rec.n_tips >= len(s.press_depths):
             return False
-        move = tip_move(points, self.scenario.bin(source), s, press=s.press_depths[rec.n_tips])
+        move = tip_move(points, self.scenario.bin(source), s, press=s.press_depths[rec.n_tips],
+                        palm_blocks=not before_repick)
         if move is None or (before_repick and (move.along_wall <= s.repick_along_wall
                                                or not move.lands_within(WSG_50.pad_gap()))):
             return False

@@ -12,9 +12,10 @@ already failed.
 
 The move, from the look's sparse points of the object (no model of it):
 
-- the *blocking wall* is the bin's inner wall nearest the object (within
-  ``TipSettings.max_wall_gap``) among those facing the footprint's narrow side (any wall
-  for a round footprint);
+- the *blocking wall* is the bin's inner wall nearest the object among those facing the
+  footprint's narrow side (any wall for a round footprint) that leave no room beside it for
+  a finger (``TipSettings.max_wall_gap``) or for the palm of a grasp across that side (half
+  its length plus ``palm_clearance`` from the object's middle);
 - the *pivot* is the object's bottom edge on the room side (the far side from that wall),
   along the wall, on the floor;
 - the closed fingertips come down on the object's top a little inside that edge
@@ -55,7 +56,9 @@ class TipSettings:
     tipped before the next pick (the pads' gap less 10 mm: nothing closes on it along the
     wall either, so the grasps found beside the wall pinch edges); a shorter one is picked
     again as it lies. ``palm_clearance`` (m): the palm, which lies along the wall, ends this far
-    inside the walls across it (the press moves along the wall, on the object, for that)."""
+    inside the walls across it (the press moves along the wall, on the object, for that), and
+    a wall nearer than half the palm plus this to the middle of the object's narrow side
+    blocks it (:func:`blocking_wall`)."""
 
     max_wall_gap: float = 0.025
     inset: float = 0.015
@@ -116,11 +119,19 @@ def _walls(points_W: np.ndarray, spec: BinSpec) -> list[tuple[float, np.ndarray,
             (float(hy - p_B[:, 1].max()), -R[:, 1], f"{spec.name}'s +y wall")]
 
 
-def blocking_wall(points_W: np.ndarray, spec: BinSpec, max_gap: float = TipSettings.max_wall_gap):
-    """The wall that leaves no room for a finger beside the object's narrow side:
+def blocking_wall(points_W: np.ndarray, spec: BinSpec, max_gap: float = TipSettings.max_wall_gap,
+                  palm_reach: float = 0.0):
+    """The wall that leaves no room for the gripper beside the object's narrow side:
     ``(gap, direction_W away from it, name)``, or None when every wall facing that side is
-    farther than ``max_gap``. A round footprint (a standing can) has no narrow side, so any
-    wall counts."""
+    far enough. A round footprint (a standing can) has no narrow side, so any wall counts.
+
+    Far enough is ``max_gap`` (room for a finger) and, with ``palm_reach`` (m: how far the
+    palm reaches along the closing axis from the grasp's middle, clearance included), room
+    for the palm too: a grasp across the narrow side is centred on the object, so the palm
+    ends ``palm_reach`` from the object's middle, ``palm_reach`` less half the object's seen
+    width beyond its side. A soup can lying 41 mm from a wall (whole-bin seed 6804, after a
+    first tip) had room for a finger beside it but not for the 14.6 cm palm across its 6.7 cm:
+    every grasp across it touched the wall, and no tip was tried."""
     from fvitgrasp.sim.grasping import narrow_axis
 
     pts = np.asarray(points_W, dtype=float)
@@ -128,7 +139,12 @@ def blocking_wall(points_W: np.ndarray, spec: BinSpec, max_gap: float = TipSetti
         return None
     axis = narrow_axis(pts)
     walls = [w for w in _walls(pts, spec) if axis is None or abs(float(w[1] @ axis)) > np.cos(np.radians(45))]
-    walls = [w for w in walls if w[0] < max_gap]
+
+    def room_needed(normal_W: np.ndarray) -> float:
+        across = pts @ normal_W
+        return max(max_gap, palm_reach - 0.5 * float(across.max() - across.min()))
+
+    walls = [w for w in walls if w[0] < room_needed(w[1])]
     return min(walls, key=lambda w: w[0]) if walls else None
 
 
@@ -164,17 +180,19 @@ def _X_WG_at(tip_centre_W: np.ndarray, along_wall_W: np.ndarray, finger_tip_y: f
 
 
 def tip_move(points_W: np.ndarray, spec: BinSpec, settings: TipSettings | None = None,
-             press: float | None = None, gripper=None) -> TipMove | None:
+             press: float | None = None, gripper=None, palm_blocks: bool = True) -> TipMove | None:
     """The tip away from :func:`blocking_wall`, or None when no wall blocks the object or
     the camera saw no top at the touch point. ``press`` defaults to the first of
-    ``settings.press_depths``."""
+    ``settings.press_depths``. ``palm_blocks=False``: only a wall without room for a finger
+    blocks (not one without room for the palm)."""
     from fvitgrasp.geometry.gripper import WSG_50
 
     s = settings or TipSettings()
     gripper = gripper or WSG_50
     press = s.press_depths[0] if press is None else float(press)
     pts = np.asarray(points_W, dtype=float)
-    wall = blocking_wall(pts, spec, s.max_wall_gap)
+    palm_reach = gripper.body_size[0] / 2 + s.palm_clearance if palm_blocks else 0.0
+    wall = blocking_wall(pts, spec, s.max_wall_gap, palm_reach)
     if wall is None:
         return None
     gap, d, name = wall
