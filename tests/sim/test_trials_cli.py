@@ -151,3 +151,20 @@ def test_the_hybrid_records_its_refiner_and_the_geometric_method_refuses_one(dra
     argv = ["simulate", "--object", "004_sugar_box", "--out", str(tmp_path), "--detector-refiner", "none"]
     assert main(argv) == 1
     assert "--detector-refiner only apply to --method hybrid" in capsys.readouterr().err
+
+
+def test_torch_keeps_one_thread_only_where_every_running_stage_is_on_onnx_runtime():
+    from types import SimpleNamespace as NS
+
+    from fvitgrasp.cli.simulate import torch_only_pre_and_post
+
+    ort = NS(backend="onnxruntime-int8", device="cpu", refiner=None)
+    fast = NS(backend="fast", device="cpu", refiner=None)
+    assert torch_only_pre_and_post(ort, zoom_only=True)
+    assert not torch_only_pre_and_post(fast, zoom_only=True)
+    assert not torch_only_pre_and_post(NS(backend="onnxruntime", device="cuda:0", refiner=None), zoom_only=True)
+    # both stages run: each must be on ONNX Runtime
+    assert torch_only_pre_and_post(NS(backend="onnxruntime", device="cpu", refiner=ort), zoom_only=False)
+    assert not torch_only_pre_and_post(NS(backend="onnxruntime", device="cpu", refiner=fast), zoom_only=False)
+    # the zoom stage alone: the first stage's backend does not matter
+    assert torch_only_pre_and_post(ort, zoom_only=True)

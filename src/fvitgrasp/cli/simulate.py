@@ -429,6 +429,10 @@ def _proposer(args, method: str | None = None):
         stage.accelerate(backend, int8=args.detector_dtype == "auto")
         if zoom_only:  # what the report counts as the detector's preparation
             detector.setup_s = stage.setup_s
+    if torch_only_pre_and_post(stage, zoom_only):
+        import torch
+
+        torch.set_num_threads(1)
     blank = np.zeros((480, 640, 3), dtype=np.uint8)
     detector.predict(blank, centre=(320.0, 240.0)) if zoom_only else detector.predict(blank)
     print(f"detector: {describe_backend(stage)}{', zoom stage alone about the object' if zoom_only else ''} "
@@ -437,6 +441,18 @@ def _proposer(args, method: str | None = None):
                               zoom_on_object=args.zoom_centre == "object")
     search = None if args.region_seeds is None else GraspSearchSettings(n_seeds=args.region_seeds)
     return HybridProposer(detector, settings, search=search)
+
+
+def torch_only_pre_and_post(stage, zoom_only: bool) -> bool:
+    """Whether every stage that runs is on ONNX Runtime on the CPU, so that torch only crops
+    and decodes (a few small ops per image): the simulator then keeps torch to one thread.
+    With two, torch's idle OpenMP threads kept spinning after the crop on the cores that ONNX
+    Runtime's threads then needed: after a look on the 2-core AMD EPYC (2026-12-17, seeds
+    7000-7001) the zoom stage's ``predict`` took 38.7 ms (its forward 34.4) with two torch
+    threads and 32.0 ms (26.9) with one."""
+    stages = [stage] if zoom_only or getattr(stage, "refiner", None) is None else [stage, stage.refiner]
+    return all(str(getattr(s, "backend", "")).startswith("onnxruntime")
+               and str(getattr(s, "device", "cpu")).startswith("cpu") for s in stages)
 
 
 def detector_backend(args) -> str:
