@@ -338,9 +338,9 @@ class _Episode:
         (``TipSettings.repick_along_wall``): a grasp on it already failed to hold, and the
         ones the search finds beside such a wall pinch edges; and only one that would not land
         wider than the gripper opens (:meth:`~fvitgrasp.sim.tipping.TipMove.lands_within`),
-        and only one with no room for a finger beside it (a wall that leaves no room for the
-        palm alone blocks only when nothing else is left: that is the rule measured before a
-        re-pick). The scene is a new one after a tip: the grasps that failed before are forgotten."""
+        and then only a wall without room for a finger blocks (the rule measured before
+        re-picks; a wall without room for the palm blocks only when nothing else is left).
+        The scene is a new one after a tip: the grasps that failed before are forgotten."""
         from fvitgrasp.geometry.gripper import WSG_50
         from fvitgrasp.sim.tipping import tip_move
 
