@@ -255,8 +255,8 @@ def settle_object(scenario: Scenario) -> np.ndarray:
     sim.Initialize()
     plant, body = handles.plant, handles.object_body
     plant_context = plant.GetMyContextFromRoot(sim.get_context())
-    # the checks fall on the same times of the (discrete) plant as one AdvanceTo(settle_time):
-    # a drop calm by then ends in the same pose as before the checks existed
+    # the checks stop the (discrete, 1 ms) plant at its own steps: a drop calm by settle_time
+    # ends where one AdvanceTo(settle_time) left it, within 0.1 mm over 24 drops compared
     t = max(0.0, drop.settle_time - (SETTLE_CALM_SAMPLES - 1) * SETTLE_SAMPLE_PERIOD)
     calm: list[bool] = []
     while True:
