@@ -77,6 +77,26 @@ def test_a_drop_still_rocking_at_the_settle_time_is_simulated_on_until_it_rests(
     assert np.linalg.norm(p_look - X_WO[:3, 3]) < 0.003
 
 
+def test_a_drop_reuses_its_diagram_and_ends_where_a_freshly_built_one_does(drake_models, monkeypatch):
+    """The bins-and-object diagram of a drop is built once per object (parsing it was ~0.25 s
+    a drop); a drop simulated from a fresh context of it must end, to the bit, where the first
+    drop of that scene did, even after another object's drop."""
+    from fvitgrasp.sim import station
+    from fvitgrasp.sim.scenario import DropSpec
+
+    monkeypatch.setattr(station, "_DROP_DIAGRAMS", {})
+    can = Scenario("005_tomato_soup_can", 7400, drop=DropSpec(distribution="whole-bin"))
+    box = Scenario("004_sugar_box", 7400, drop=DropSpec(distribution="whole-bin"))
+    first = station.settle_object(can)          # builds the can's diagram
+    other = station.settle_object(box)          # builds the box's
+    again = station.settle_object(can)          # the can's, from the cache
+    assert len(station._DROP_DIAGRAMS) == 2
+    np.testing.assert_array_equal(again, first)
+    assert not np.allclose(other, first)
+    later = station.settle_object(Scenario("005_tomato_soup_can", 7401, drop=DropSpec(distribution="whole-bin")))
+    assert len(station._DROP_DIAGRAMS) == 2 and not np.allclose(later, first)  # another seed, the same diagram
+
+
 def test_station_renders_both_cameras(running_station, scenario):
     from fvitgrasp.sim.perception import render
 

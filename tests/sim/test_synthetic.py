@@ -228,6 +228,30 @@ def test_rerun_resumes_without_rendering(generated, capsys):
     assert "manifest.json: written with other settings (max_positives" in err and "Traceback" not in err
 
 
+@pytest.mark.sim
+def test_a_scene_rendered_in_the_cached_context_is_the_one_a_fresh_diagram_renders(drake_models):
+    """A worker keeps one context per object and look (a fresh context rendered cold, ~0.4 s
+    a scene); the next scene set into it must give the same images and labels as its own
+    freshly built diagram, camera jitter included."""
+    from fvitgrasp.sim.grasping import GripperCollisionChecker
+    from fvitgrasp.sim.scenario import DropSpec, Scenario
+    from fvitgrasp.sim.synthetic import _jittered, render_scene, scene_look
+
+    config, look, cache = SyntheticConfig(), scene_look(2), {}
+    scenes = [_jittered(Scenario("004_sugar_box", seed, drop=DropSpec(distribution="whole-bin")), 0.02,
+                        np.random.default_rng(seed)) for seed in (7400, 7401)]
+    checker = GripperCollisionChecker(scenes[0])
+    render_scene(scenes[0], checker, config, np.random.default_rng(0), cache, look)
+    (_, _, _, context), = cache.values()
+    cached = render_scene(scenes[1], checker, config, np.random.default_rng(1), cache, look)
+    assert next(iter(cache.values()))[3] is context  # the same context, not a new one
+    fresh = render_scene(scenes[1], checker, config, np.random.default_rng(1), None, look)
+    np.testing.assert_array_equal(cached.rgb, fresh.rgb)
+    np.testing.assert_array_equal(cached.depth, fresh.depth)
+    np.testing.assert_array_equal(cached.positives, fresh.positives)
+    assert len(fresh.positives) > 0
+
+
 def _files(folder):
     return {p.name: p.read_bytes() for p in sorted(folder.glob("pcd*"))}
 

@@ -20,6 +20,8 @@ pydrake is imported inside the functions (the module imports without it).
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -235,6 +237,30 @@ SETTLE_SAMPLE_PERIOD = 0.1  # s between the drop's calm checks (DropSpec)
 SETTLE_CALM_SAMPLES = 3
 
 
+_DROP_DIAGRAMS: dict[str, tuple] = {}  # drop diagrams by scene (see _drop_diagram), oldest first
+_DROP_DIAGRAMS_KEPT = 8
+
+
+def _drop_diagram(scenario: Scenario) -> tuple:
+    """The bins and the object alone, (diagram, handles), built once per process for each
+    object and bin layout: parsing the models took ~0.25 s a drop (a sixth of a synthetic
+    scene's time on a 2-core CPU), and a drop simulated from a fresh context of the same
+    diagram ends in the same pose, to the bit, as one from a diagram built for it."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    parts = dataclasses.asdict(scenario)
+    for name in ("seed", "drop", "cameras", "picture_camera"):
+        parts.pop(name, None)
+    key = json.dumps(parts, sort_keys=True, default=repr)
+    if key not in _DROP_DIAGRAMS:
+        builder = DiagramBuilder()
+        handles = add_scene(builder, scenario, with_robot=False)
+        _DROP_DIAGRAMS[key] = (builder.Build(), handles)
+        while len(_DROP_DIAGRAMS) > _DROP_DIAGRAMS_KEPT:
+            _DROP_DIAGRAMS.pop(next(iter(_DROP_DIAGRAMS)))
+    return _DROP_DIAGRAMS[key]
+
+
 def settle_object(scenario: Scenario) -> np.ndarray:
     """Drop the object (seeded random pose) into the first bin and simulate until it rests.
 
@@ -243,17 +269,16 @@ def settle_object(scenario: Scenario) -> np.ndarray:
     :class:`~fvitgrasp.sim.scenario.DropSpec`). Returns the final X_WO (4x4).
     """
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
 
     drop = scenario.drop
     rng = np.random.default_rng(scenario.seed)
     X_drop = random_drop_pose(scenario, rng)
-    builder = DiagramBuilder()
-    handles = add_scene(builder, scenario, X_WO=X_drop, with_robot=False)
-    diagram = builder.Build()
-    sim = Simulator(diagram)
-    sim.Initialize()
+    diagram, handles = _drop_diagram(scenario)
     plant, body = handles.plant, handles.object_body
+    context = diagram.CreateDefaultContext()
+    plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(context), body, rigid_transform(X_drop))
+    sim = Simulator(diagram, context)
+    sim.Initialize()
     plant_context = plant.GetMyContextFromRoot(sim.get_context())
     # the checks stop the (discrete, 1 ms) plant at its own steps: a drop calm by settle_time
     # ends where one AdvanceTo(settle_time) left it, within 0.1 mm over 24 drops compared

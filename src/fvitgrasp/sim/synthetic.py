@@ -271,9 +271,12 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     """Drop the object (seeded by ``scenario.seed``), render the source bin's camera, search
     grasps on its cloud and project the distinct feasible / some rejected ones into the image.
 
-    ``diagrams`` (optional, {key: (diagram, handles, sensors)}) caches the scene diagram
-    per object and look; the object's pose (and the camera's, which may be jittered) is set
-    in a fresh context each time.
+    ``diagrams`` (optional, {key: (diagram, handles, sensors, context)}) caches the scene
+    diagram and one context of it per object and look; the object's pose and the cameras'
+    (which may be jittered) are set in that context each time. The context is kept because
+    its render engine is its own copy, made cold: a fresh context per scene paid a cold
+    render every scene (~0.4 s of a worker's ~1.5 s on a 2-core AMD EPYC), for the same
+    images.
     """
     from fvitgrasp.sim import perception
     from fvitgrasp.sim.grasping import search_grasps
@@ -282,15 +285,15 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     X_WO = settle_object(scenario)
     key = json.dumps([scenario.object, None if look is None else dataclasses.asdict(look)], sort_keys=True)
     if diagrams is not None and key in diagrams:
-        diagram, handles, sensors = diagrams[key]
+        diagram, handles, sensors, context = diagrams[key]
     else:
         diagram, handles, sensors = build_scene_diagram(
             scenario, X_WO, with_robot=True, include_picture=False,
             render_params=None if look is None else look.render_params(),
             ground_rgba=None if look is None else look.floor_rgba)
+        context = diagram.CreateDefaultContext()
         if diagrams is not None:
-            diagrams[key] = (diagram, handles, sensors)
-    context = diagram.CreateDefaultContext()
+            diagrams[key] = (diagram, handles, sensors, context)
     handles.plant.SetFreeBodyPose(handles.plant.GetMyMutableContextFromRoot(context),
                                   handles.object_body, rigid_transform(X_WO))
     for cam in scenario.cameras:  # the scenario's (maybe jittered) camera poses
