@@ -6,6 +6,7 @@ whole-bin drops reach the walls; shards and workers write the same files as one 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -250,6 +251,37 @@ def test_a_scene_rendered_in_the_cached_context_is_the_one_a_fresh_diagram_rende
     np.testing.assert_array_equal(cached.depth, fresh.depth)
     np.testing.assert_array_equal(cached.positives, fresh.positives)
     assert len(fresh.positives) > 0
+
+
+def test_an_interrupted_run_records_what_it_finished_and_a_rerun_renders_the_rest(tmp_path, monkeypatch):
+    """The manifest is rewritten every few seconds, not after every scene (a 1 MB file by the
+    3600th scene); an interrupted run still records every scene it finished, and a scene on
+    disk that the manifest does not list (killed between two writes) is rendered again."""
+    from fvitgrasp.sim import synthetic as S
+
+    rendered, stop_at = [], [3]
+
+    def fake_render(i):
+        if i == stop_at[0]:
+            raise KeyboardInterrupt
+        rendered.append(i)
+        (S._WORKER["out"] / f"pcd{i:04d}r.png").write_bytes(b"png")
+        return f"pcd{i:04d}", {"object": "005_tomato_soup_can", "seed": i}
+
+    monkeypatch.setattr(S, "_init_worker", lambda c, o, out: S._WORKER.update(out=Path(out)))
+    monkeypatch.setattr(S, "_render_index", fake_render)
+    monkeypatch.setattr(S, "MANIFEST_WRITE_PERIOD_S", 3600.0)  # only the write on the way out
+    config = SyntheticConfig(objects=("005_tomato_soup_can",))
+    with pytest.raises(KeyboardInterrupt):
+        S.generate_dataset(tmp_path, 5, config, progress=False)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert sorted(manifest["scenes"]) == ["pcd0000", "pcd0001", "pcd0002"]
+    (tmp_path / "pcd0004r.png").write_bytes(b"png")  # on disk, never recorded
+    rendered.clear()
+    stop_at[0] = None
+    done = S.generate_dataset(tmp_path, 5, config, progress=False)
+    assert rendered == [3, 4]
+    assert sorted(done["scenes"]) == [f"pcd{i:04d}" for i in range(5)]
 
 
 def _files(folder):

@@ -56,6 +56,7 @@ class BinObservation:
     crop_lo_W: np.ndarray
     crop_hi_W: np.ndarray
     n_points_raw: int      # points in the crop before downsampling
+    pixels_in_crop: np.ndarray  # (n_points_raw,) flat indices v * W + u of those points' pixels
 
 
 def intrinsics_of(spec: CameraSpec) -> CameraIntrinsics:
@@ -276,9 +277,23 @@ def render(station, context, camera_name: str) -> tuple[np.ndarray, np.ndarray]:
     return rgb, depth
 
 
+def crop_to_bin(view: BinView) -> tuple[np.ndarray, np.ndarray]:
+    """``(p_W, pixels)``: the world points of the view's valid depth pixels that lie in its
+    bin's interior box, and their flat pixel indices ``v * W + u``. One back-projection of
+    the whole image serves both the cloud and the object's mask (a dataset scene needs both;
+    lifting the image twice was ~40 ms of a scene on a 2-core CPU)."""
+    p_C, pixels = depth_to_points_C(view.depth, view.intrinsics, view.depth_range[0], view.depth_range[1])
+    p_W = transform_points(view.X_WC, p_C)
+    inside = crop_box(p_W, view.crop_lo_W, view.crop_hi_W)
+    return p_W[inside], pixels[inside]
+
+
 def observe_bin(station, context, bin_name: str, settings: CloudSettings | None = None) -> BinObservation:
-    """Render the camera that watches ``bin_name`` and build the object's whole cloud in world."""
+    """Render the camera that watches ``bin_name`` and build the object's whole cloud in world
+    (the same cloud as :func:`view_cloud` of the whole view)."""
+    settings = settings or CloudSettings()
     view = look(station, context, bin_name, settings)
-    p_W, n_W, n_raw = view_cloud(view, settings)
+    p_in, pixels = crop_to_bin(view)
+    p_W, n_W, n_raw = cloud_from_points(p_in, view.X_WC, view.crop_lo_W, view.crop_hi_W, settings)
     return BinObservation(view.bin_name, view.camera_name, view.rgb, view.depth, view.intrinsics, view.X_WC,
-                          p_W, n_W, view.crop_lo_W, view.crop_hi_W, n_raw)
+                          p_W, n_W, view.crop_lo_W, view.crop_hi_W, n_raw, pixels)

@@ -254,14 +254,9 @@ def distinct_positives(corners: np.ndarray, dedup_px: float, dedup_deg: float, c
 def object_mask(obs) -> np.ndarray:
     """(H, W) bool: the pixels whose depth lifts into the bin's cropped interior, i.e. the
     object (the only thing in the bin) as the perception crop sees it."""
-    from fvitgrasp.geometry.camera import depth_to_points_C
-    from fvitgrasp.geometry.pointcloud import crop_box
-
     H, W = obs.depth.shape
-    p_C, pixel = depth_to_points_C(obs.depth, obs.intrinsics, 0.0, np.inf)
-    inside = crop_box(transform_points(obs.X_WC, p_C), obs.crop_lo_W, obs.crop_hi_W)
     mask = np.zeros(H * W, dtype=bool)
-    mask[pixel[inside]] = True
+    mask[obs.pixels_in_crop] = True
     return mask.reshape(H, W)
 
 
@@ -344,6 +339,11 @@ def _write_rects(path: Path, corners: np.ndarray) -> None:
         tmp.write_text("\n".join(lines) + ("\n" if lines else ""))
 
 
+# zlib level 1, not Pillow's default 6: the same pixels in ~30 % larger files, encoded in
+# ~25 ms instead of ~63 ms for a 640x480 colour image (a scene is ~0.7 s of a worker's time)
+PNG_COMPRESS_LEVEL = 1
+
+
 def _write_scene(out: Path, stem: str, labels: SceneLabels) -> None:
     import tifffile
     from PIL import Image
@@ -352,11 +352,12 @@ def _write_scene(out: Path, stem: str, labels: SceneLabels) -> None:
         tifffile.imwrite(tmp, np.asarray(labels.depth, dtype=np.float32))
     if labels.mask is not None:
         with atomic_output(out / f"{stem}mask.png") as tmp:
-            Image.fromarray(np.asarray(labels.mask, dtype=np.uint8) * 255).save(tmp, format="PNG")
+            Image.fromarray(np.asarray(labels.mask, dtype=np.uint8) * 255).save(
+                tmp, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     _write_rects(out / f"{stem}cneg.txt", labels.negatives)
     _write_rects(out / f"{stem}cpos.txt", labels.positives)
     with atomic_output(out / f"{stem}r.png") as tmp:  # last: its presence marks a complete scene
-        Image.fromarray(np.ascontiguousarray(labels.rgb)).save(tmp, format="PNG")
+        Image.fromarray(np.ascontiguousarray(labels.rgb)).save(tmp, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
 
 
 def _load_manifest(path: Path) -> dict:
@@ -435,6 +436,16 @@ def _render_index(i: int) -> tuple[str, dict]:
     return stem, labels.info
 
 
+MANIFEST_WRITE_PERIOD_S = 2.0  # the manifest is rewritten at most this often while scenes come in
+
+
+def _scene_done(out: Path, stem: str, scenes: dict) -> bool:
+    """Whether a resumed run can skip scene ``stem``: recorded in the manifest, and either
+    skipped there or complete on disk (its ``r.png``, written last, is present)."""
+    info = scenes.get(stem)
+    return info is not None and bool(info.get("skipped") or (out / f"{stem}r.png").is_file())
+
+
 def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig | None = None,
                      first_scene: int = 0, progress: bool = True, workers: int = 1,
                      shard: tuple[int, int] = (0, 1)) -> dict:
@@ -443,8 +454,9 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
     ``workers`` processes render in parallel (each scene's files depend only on its index,
     so any number of workers writes the same files); ``shard=(i, K)`` renders only the
     scenes whose index is ``i`` modulo ``K`` and records them in its own manifest
-    (:func:`manifest_name`). Resumes: scenes already complete (``r.png`` present) or
-    recorded as skipped in the manifest are not rendered again; a manifest written with
+    (:func:`manifest_name`). Resumes: scenes the manifest records as complete (``r.png``
+    present) or skipped are not rendered again (the manifest is written every
+    ``MANIFEST_WRITE_PERIOD_S`` and on the way out, also when interrupted); a manifest written with
     other settings is refused, naming them. Returns the manifest (``config``, and
     ``scenes`` {``"pcdXXXX"``: info}).
     """
@@ -480,21 +492,27 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
     scenes: dict = manifest.setdefault("scenes", {})
 
     mine = [i for i in range(first_scene, first_scene + n_scenes) if i % shard_k == shard_i]
-    todo = [i for i in mine if not ((out / f"pcd{i:04d}r.png").is_file()
-                                    or scenes.get(f"pcd{i:04d}", {}).get("skipped"))]
+    todo = [i for i in mine if not _scene_done(out, f"pcd{i:04d}", scenes)]
     if progress and len(todo) < len(mine):
         print(f"resuming: {len(mine) - len(todo)} of {len(mine)} scenes already in {out}")
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc="scenes", unit="scene", disable=not progress)
     t_start = time.perf_counter()
+    n_ok = [sum("skipped" not in s for s in scenes.values())]
+    last_write = [t_start]
 
     def record(stem: str, info: dict) -> None:
         scenes[stem] = info
-        write_json_atomic(manifest_path, manifest)
+        n_ok[0] += "skipped" not in info
+        # Rewriting the whole manifest after every scene grew to ~70 ms of this process's
+        # time a scene by the 3600th (a 1 MB file), beside workers that need both cores; a
+        # scene written but not yet recorded is rendered again on resume, to the same files.
+        if time.perf_counter() - last_write[0] >= MANIFEST_WRITE_PERIOD_S:
+            write_json_atomic(manifest_path, manifest)
+            last_write[0] = time.perf_counter()
         bar.update(1)
-        n_ok = sum("skipped" not in s for s in scenes.values())
-        bar.set_postfix_str(f"{n_ok} written, {len(scenes) - n_ok} skipped")
+        bar.set_postfix_str(f"{n_ok[0]} written, {len(scenes) - n_ok[0]} skipped")
 
     try:
         if workers == 1 or len(todo) <= 1:
@@ -508,6 +526,7 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
                     record(stem, info)
     finally:
         bar.close()
+        write_json_atomic(manifest_path, manifest)  # every scene done, also when interrupted
     elapsed = time.perf_counter() - t_start
     manifest["last_run"] = {"scenes": len(todo), "workers": workers, "wall_s": round(elapsed, 1),
                             "scenes_per_s": round(len(todo) / elapsed, 3) if elapsed > 0 and todo else None}
