@@ -13,7 +13,7 @@ from fvitgrasp.geometry.rects import apply_affine_to_points
 from fvitgrasp.training.config import TrainConfig
 from fvitgrasp.training.data import GraspTrainingSet, InputGeometry, split_indices
 from fvitgrasp.training.module import GraspLitModule, warmup_cosine
-from fvitgrasp.training.trainer import resolve_precision, train
+from fvitgrasp.training.trainer import precision_warning, resolve_precision, train
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -40,22 +40,32 @@ def test_bf16_mixed_run_exports_finite_weights(cornell_sample_dir, tmp_path):
     result = train(TrainConfig(
         dataset=str(cornell_sample_dir), out=str(tmp_path), model="fvit_grasp_tiny", img_size=64,
         crop_size=240, batch_size=4, max_steps=2, epochs=-1, num_workers=0, progress_bar=False,
-        precision="mixed", accelerator="cpu",
+        precision="bf16-mixed", accelerator="cpu",
     ))
     assert result.global_step == 2
     weights = load_file(str(result.last_path))
     floats = [t for t in weights.values() if t.is_floating_point()]
     assert floats and all(t.dtype == torch.float32 and torch.isfinite(t).all() for t in floats)
     config = json.loads((tmp_path / "train_config.json").read_text())
-    assert config["precision"] == "mixed"
+    assert config["precision"] == "bf16-mixed"
 
 
 def test_resolve_precision():
-    assert resolve_precision("mixed", "cpu") == "bf16-mixed"
+    # "mixed" on a CPU is bf16 only where the CPU computes it natively
+    assert resolve_precision("mixed", "cpu", cpu_bf16=True) == "bf16-mixed"
+    assert resolve_precision("mixed", "cpu", cpu_bf16=False) == "32-true"
     assert resolve_precision("mixed", "cuda") == "16-mixed"
     assert resolve_precision("32-true", "cpu") == "32-true"
     with pytest.raises(ValueError, match="precision"):
         resolve_precision("fp8", "cpu")
+
+
+def test_emulated_bf16_on_a_cpu_is_called_slow():
+    message = precision_warning("bf16-mixed", "cpu", cpu_bf16=False)
+    assert message and "emulated" in message and "32-true" in message
+    assert precision_warning("bf16-mixed", "cpu", cpu_bf16=True) is None
+    assert precision_warning("32-true", "cpu", cpu_bf16=False) is None
+    assert precision_warning("16-mixed", "cuda", cpu_bf16=False) is None
 
 
 def test_warmup_cosine_schedule():

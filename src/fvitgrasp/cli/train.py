@@ -138,8 +138,9 @@ def register(subparsers) -> None:
     g = p.add_argument_group("trainer")
     g.add_argument("--precision", choices=("32-true", "bf16-mixed", "16-mixed", "mixed"),
                    default=defaults.precision,
-                   help="numeric precision; 'mixed' = bf16-mixed on CPU, 16-mixed on GPU "
-                   f"(default: {defaults.precision})")
+                   help="numeric precision; 'mixed' = 16-mixed on a GPU, bf16-mixed on a CPU "
+                   "with native bf16 (AVX512-BF16 or AMX), else 32-true (emulated bf16 trains ~10x "
+                   f"slower than fp32; bf16-mixed there warns) (default: {defaults.precision})")
     g.add_argument("--accelerator", default=defaults.accelerator,
                    help=f"cpu, gpu, cuda, mps or auto (default: {defaults.accelerator})")
     g.add_argument("--devices", default=defaults.devices,

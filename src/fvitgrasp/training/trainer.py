@@ -116,16 +116,45 @@ def _image_size(path) -> tuple[int, int]:
         return image.size
 
 
-def resolve_precision(precision: str, accelerator: str) -> str:
-    """``"mixed"`` -> ``"16-mixed"`` on CUDA, ``"bf16-mixed"`` elsewhere; others pass through."""
+def _on_gpu(accelerator: str) -> bool:
+    import torch
+
+    return accelerator in ("cuda", "gpu") or (accelerator == "auto" and torch.cuda.is_available())
+
+
+def _cpu_bf16() -> bool:
+    import torch
+
+    from fvitgrasp.inference import native_bf16
+
+    return native_bf16(torch.device("cpu"))
+
+
+def resolve_precision(precision: str, accelerator: str, cpu_bf16: bool | None = None) -> str:
+    """``"mixed"`` -> ``"16-mixed"`` on CUDA; on a CPU ``"bf16-mixed"`` where it computes bf16
+    natively (AVX512-BF16 / AMX; ``cpu_bf16``, default: ask oneDNN), else ``"32-true"``:
+    emulated bf16 trained ~10x slower than fp32 on a 2-core AVX2 CPU (see
+    :func:`precision_warning`). Other precisions pass through."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, found {precision!r}")
     if precision != "mixed":
         return precision
-    import torch
+    if _on_gpu(accelerator):
+        return "16-mixed"
+    return "bf16-mixed" if (_cpu_bf16() if cpu_bf16 is None else cpu_bf16) else "32-true"
 
-    on_gpu = accelerator in ("cuda", "gpu") or (accelerator == "auto" and torch.cuda.is_available())
-    return "16-mixed" if on_gpu else "bf16-mixed"
+
+def precision_warning(precision: str, accelerator: str, cpu_bf16: bool | None = None) -> str | None:
+    """Why a resolved ``precision`` will be slow here, or None: ``bf16-mixed`` on a CPU
+    without native bf16 runs every bf16 operation emulated (26 s against 2.4 s for fp32 per
+    batch of 32 at 192 px on a 2-core AMD EPYC with AVX2 only)."""
+    if precision != "bf16-mixed" or _on_gpu(accelerator):
+        return None
+    if _cpu_bf16() if cpu_bf16 is None else cpu_bf16:
+        return None
+    return ("--precision bf16-mixed on a CPU without native bf16 (no AVX512-BF16 or AMX): every bf16 "
+            "operation is emulated, ~10x slower than 32-true (26 s against 2.4 s per batch of 32 at "
+            "192 px on a 2-core AVX2 CPU); use --precision 32-true, or mixed, which picks it here")
 
 
 def _parse_devices(devices: str | int) -> str | int:
@@ -353,6 +382,10 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
             TrainingClock(),
             *callbacks,
         ]
+        precision = resolve_precision(config.precision, config.accelerator)
+        slow = precision_warning(precision, config.accelerator)
+        if slow:
+            warnings.warn(slow, stacklevel=2)
         trainer = L.Trainer(
             plugins=[atomic_checkpoint_io()],
             max_epochs=config.epochs if config.epochs > 0 else -1,
@@ -361,7 +394,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
             devices=_parse_devices(config.devices),
             strategy=config.strategy,
             num_nodes=config.num_nodes,
-            precision=resolve_precision(config.precision, config.accelerator),
+            precision=precision,
             logger=_loggers(out_dir),
             callbacks=all_callbacks,
             check_val_every_n_epoch=config.val_every,
