@@ -503,8 +503,9 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
     last_write = [t_start]
 
     def record(stem: str, info: dict) -> None:
+        before = scenes.get(stem)  # a scene recorded complete whose files were deleted comes again
         scenes[stem] = info
-        n_ok[0] += "skipped" not in info
+        n_ok[0] += ("skipped" not in info) - (before is not None and "skipped" not in before)
         # Rewriting the whole manifest after every scene grew to ~70 ms of this process's
         # time a scene by the 3600th (a 1 MB file), beside workers that need both cores; a
         # scene written but not yet recorded is rendered again on resume, to the same files.
