@@ -116,7 +116,7 @@ def test_station_renders_both_cameras(running_station, scenario):
 
 def test_perception_sees_the_object_only_in_its_bin(running_station, settled):
     from fvitgrasp.geometry.camera import backproject, transform_points
-    from fvitgrasp.sim.perception import look, observe_bin, view_cloud
+    from fvitgrasp.sim.perception import CloudSettings, cloud_from_depth, look, observe_bin, view_cloud
 
     station, sim = running_station
     obs1 = observe_bin(station, sim.get_context(), "bin1")
@@ -132,12 +132,15 @@ def test_perception_sees_the_object_only_in_its_bin(running_station, settled):
     assert np.all(np.einsum("ni,ni->n", obs1.n_W, to_cam) >= 0)
     # the object is visible in the RGB image: its pixels differ from the empty bin's image
     assert np.abs(obs1.rgb.astype(int) - obs2.rgb.astype(int)).sum(axis=2).max() > 100
-    # the one back-projection gives the cloud a method's view_cloud builds, and the pixels
-    # it came from (the dataset's object mask): one per point in the crop, each lifting there
+    # the one back-projection gives the cloud the plain lift-and-crop does (what a method's
+    # view_cloud returns), and the pixels it came from (the dataset's object mask): one per
+    # point in the crop, each lifting there
     view = look(station, sim.get_context(), "bin1")
-    p_W, n_W, n_raw = view_cloud(view)
+    p_W, n_W, n_raw = cloud_from_depth(view.depth, view.intrinsics, view.X_WC, view.crop_lo_W,
+                                       view.crop_hi_W, CloudSettings(), view.depth_range)
     np.testing.assert_array_equal(obs1.p_W, p_W)
     np.testing.assert_array_equal(obs1.n_W, n_W)
+    np.testing.assert_array_equal(view_cloud(view)[0], p_W)
     assert obs1.n_points_raw == n_raw == len(obs1.pixels_in_crop) > len(obs1.p_W)
     v, u = np.divmod(obs1.pixels_in_crop, obs1.depth.shape[1])
     q_W = transform_points(obs1.X_WC, backproject(u, v, obs1.depth[v, u], view.intrinsics))

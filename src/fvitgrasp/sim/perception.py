@@ -97,7 +97,12 @@ def cloud_from_points(p_W: np.ndarray, X_WC: np.ndarray, lo_W: np.ndarray, hi_W:
                       settings: CloudSettings):
     """World points -> those inside [lo_W, hi_W], voxel-downsampled, with normals towards
     the camera at X_WC (see :func:`cloud_from_depth`)."""
-    p_W = p_W[crop_box(p_W, lo_W, hi_W)]
+    return cloud_from_cropped(p_W[crop_box(p_W, lo_W, hi_W)], X_WC, settings)
+
+
+def cloud_from_cropped(p_W: np.ndarray, X_WC: np.ndarray, settings: CloudSettings):
+    """Points already inside the bin's box -> voxel-downsampled, with normals towards the
+    camera at X_WC: ``(p_W, n_W, n_points_in_crop)`` (see :func:`cloud_from_depth`)."""
     n_raw = len(p_W)
     if n_raw == 0:
         return p_W, np.zeros((0, 3)), 0
@@ -256,8 +261,7 @@ def view_cloud(view: BinView, settings: CloudSettings | None = None,
     """
     settings = settings or CloudSettings()
     if pixels is None:
-        return cloud_from_depth(view.depth, view.intrinsics, view.X_WC, view.crop_lo_W, view.crop_hi_W,
-                                settings, view.depth_range)
+        return cloud_from_cropped(crop_to_bin(view)[0], view.X_WC, settings)
     u, v = (np.asarray(a, dtype=int) for a in pixels)
     z = np.asarray(view.depth)[v, u].astype(float)
     ok = valid_depth(view, z)
@@ -294,6 +298,6 @@ def observe_bin(station, context, bin_name: str, settings: CloudSettings | None 
     settings = settings or CloudSettings()
     view = look(station, context, bin_name, settings)
     p_in, pixels = crop_to_bin(view)
-    p_W, n_W, n_raw = cloud_from_points(p_in, view.X_WC, view.crop_lo_W, view.crop_hi_W, settings)
+    p_W, n_W, n_raw = cloud_from_cropped(p_in, view.X_WC, settings)
     return BinObservation(view.bin_name, view.camera_name, view.rgb, view.depth, view.intrinsics, view.X_WC,
                           p_W, n_W, view.crop_lo_W, view.crop_hi_W, n_raw, pixels)

@@ -499,21 +499,22 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
 
     bar = tqdm(total=len(todo), desc="scenes", unit="scene", disable=not progress)
     t_start = time.perf_counter()
-    n_ok = [sum("skipped" not in s for s in scenes.values())]
-    last_write = [t_start]
+    n_ok = sum("skipped" not in s for s in scenes.values())
+    last_write = t_start
 
     def record(stem: str, info: dict) -> None:
+        nonlocal n_ok, last_write
         before = scenes.get(stem)  # a scene recorded complete whose files were deleted comes again
         scenes[stem] = info
-        n_ok[0] += ("skipped" not in info) - (before is not None and "skipped" not in before)
+        n_ok += ("skipped" not in info) - (before is not None and "skipped" not in before)
         # Rewriting the whole manifest after every scene grew to ~70 ms of this process's
         # time a scene by the 3600th (a 1 MB file), beside workers that need both cores; a
         # scene written but not yet recorded is rendered again on resume, to the same files.
-        if time.perf_counter() - last_write[0] >= MANIFEST_WRITE_PERIOD_S:
+        if time.perf_counter() - last_write >= MANIFEST_WRITE_PERIOD_S:
             write_json_atomic(manifest_path, manifest)
-            last_write[0] = time.perf_counter()
+            last_write = time.perf_counter()
         bar.update(1)
-        bar.set_postfix_str(f"{n_ok[0]} written, {len(scenes) - n_ok[0]} skipped")
+        bar.set_postfix_str(f"{n_ok} written, {len(scenes) - n_ok} skipped")
 
     try:
         if workers == 1 or len(todo) <= 1:
