@@ -3,6 +3,8 @@ and the Drake-side checks (gripper clearance, IK) answer as geometry says they m
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -95,6 +97,11 @@ def test_a_drop_reuses_its_diagram_and_ends_where_a_freshly_built_one_does(drake
     assert not np.allclose(other, first)
     later = station.settle_object(Scenario("005_tomato_soup_can", 7401, drop=DropSpec(distribution="whole-bin")))
     assert len(station._DROP_DIAGRAMS) == 2 and not np.allclose(later, first)  # another seed, the same diagram
+    # the robot's fields do not reach a robotless drop: the same diagram, the same pose
+    robot = dataclasses.replace(can, iiwa_home=[0.1] * 7,
+                                gripper=dataclasses.replace(can.gripper, open_width=0.09))
+    np.testing.assert_array_equal(station.settle_object(robot), first)
+    assert len(station._DROP_DIAGRAMS) == 2
 
 
 def test_station_renders_both_cameras(running_station, scenario):

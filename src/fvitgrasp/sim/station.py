@@ -239,6 +239,9 @@ SETTLE_CALM_SAMPLES = 3
 
 _DROP_DIAGRAMS: dict[str, tuple] = {}  # drop diagrams by scene (see _drop_diagram), oldest first
 _DROP_DIAGRAMS_KEPT = 8
+#: what a robotless drop diagram is built from (add_scene(with_robot=False)): the scenario's
+#: other fields (the robot's, the cameras', the drop's seeded pose) reuse the same diagram
+_DROP_DIAGRAM_FIELDS = ("object", "bins", "time_step", "contact_model", "discrete_contact_approximation")
 
 
 def _drop_diagram(scenario: Scenario) -> tuple:
@@ -249,9 +252,7 @@ def _drop_diagram(scenario: Scenario) -> tuple:
     from pydrake.systems.framework import DiagramBuilder
 
     parts = dataclasses.asdict(scenario)
-    for name in ("seed", "drop", "cameras", "picture_camera"):
-        parts.pop(name, None)
-    key = json.dumps(parts, sort_keys=True, default=repr)
+    key = json.dumps({name: parts[name] for name in _DROP_DIAGRAM_FIELDS}, sort_keys=True, default=repr)
     if key not in _DROP_DIAGRAMS:
         builder = DiagramBuilder()
         handles = add_scene(builder, scenario, with_robot=False)
