@@ -82,5 +82,6 @@ def test_a_run_that_fails_frees_its_folder_while_its_error_is_still_held(tmp_pat
                                      + (["--method", "geometric"] if command == "simulate" else []))
     with pytest.raises(ValueError, match="other settings") as failed:
         args.func(args)
-    assert failed.value is not None  # the error, and the frame it holds, are still alive here
+    # the error names the folder; ``failed`` keeps it, and the frames its traceback holds, alive below
+    assert str(out) in str(failed.value)
     lock_folder(out, "simulate").close()

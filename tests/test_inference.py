@@ -107,6 +107,12 @@ def test_from_checkpoint_round_trip(tmp_path):
     rgb = np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8)
     p1, p2 = det.predict(rgb), det.predict(rgb)
     assert p1.allclose(p2)  # eval mode: deterministic
+    # the saved weights are the ones predicting: the same as the model they came from, not
+    # what a freshly initialised copy of its architecture says
+    assert p1.allclose(GraspDetector(model, "rect_cossin", 64, 200).predict(rgb))
+    torch.manual_seed(1)
+    other = GraspDetector(create_model("fvit_grasp_tiny", head_type="rect_cossin", img_size=64), "rect_cossin", 64, 200)
+    assert not p1.allclose(other.predict(rgb))
     assert np.all(np.isfinite(p1.array))
     assert -math.pi / 2 <= p1.theta[0] < math.pi / 2
 

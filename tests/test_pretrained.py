@@ -1,5 +1,6 @@
 """Shipped checkpoints by name: ``drake-bin`` loads without a path, unknown names list the
-known ones, and the shipped detector finds the object in scenes it never trained on."""
+known ones, and paths stay paths (that the shipped detector finds the object in scenes it
+never trained on: tests/sim/test_pretrained_unseen.py)."""
 
 from __future__ import annotations
 

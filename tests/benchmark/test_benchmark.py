@@ -8,6 +8,7 @@ import pytest
 
 from fvitgrasp.benchmark.run import ROW_KEYS, BenchmarkSpec, format_table, run_benchmark
 from fvitgrasp.cli.main import main
+from fvitgrasp.models import create_model
 
 
 def test_quick_cli_writes_documented_rows(tmp_path, capsys):
@@ -16,6 +17,7 @@ def test_quick_cli_writes_documented_rows(tmp_path, capsys):
                  "--out", str(out), "--no-progress"])
     assert code == 0
     rows = json.loads(out.read_text())
+    n_params = sum(p.numel() for p in create_model("fvit_grasp_tiny").parameters())
     # tiny x {eager, fast} x {fp32, bf16} x {1, 2}; fp16 is CUDA-only and listed as skipped
     assert len(rows) == 8
     assert {(r["backend"], r["dtype"], r["batch"]) for r in rows} == {
@@ -26,7 +28,7 @@ def test_quick_cli_writes_documented_rows(tmp_path, capsys):
         assert r["model"] == "fvit_grasp_tiny" and r["device"] == "cpu"
         assert r["latency_ms_p90"] >= r["latency_ms_median"] > 0
         assert r["fps"] == pytest.approx(r["batch"] / (r["latency_ms_median"] / 1e3), rel=1e-2)
-        assert r["params_m"] == pytest.approx(1.441, abs=0.01) and r["gflops"] > 0
+        assert r["params_m"] == pytest.approx(n_params / 1e6, abs=1e-3) and r["gflops"] > 0
         if r["dtype"] == "fp32":
             assert r["within_tolerance"] is True and r["max_abs_diff"] <= 1e-4
         else:
@@ -60,7 +62,7 @@ def test_bad_spec_is_refused():
 def test_onnxruntime_threads_do_not_spin_between_runs():
     """Spinning ONNX Runtime threads took the cores from the torch rows interleaved with
     them (compile bf16 27 instead of 9 ms per image on 2 cores): the session turns it off."""
-    pytest.importorskip("onnxruntime")
+    import onnxruntime  # noqa: F401  (a dependency: missing, the test fails)
     import torch
 
     from fvitgrasp.benchmark.backends import prepare_backend

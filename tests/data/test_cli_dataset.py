@@ -27,10 +27,14 @@ def test_show_on_the_sample_draws_positives_green(cornell_sample_dir, tmp_path, 
     assert not list(tmp_path.glob(".x.png*"))  # no temporary file left
 
 
-def test_show_by_scene_id(cornell_sample_dir, tmp_path):
+def test_show_by_scene_id(cornell_sample_dir, tmp_path, capsys):
     out = tmp_path / "y.png"
     assert main(["dataset", "show", str(cornell_sample_dir), "--scene", "pcd0108", "--out", str(out)]) == 0
-    assert out.exists()
+    assert "pcd0108:" in capsys.readouterr().out  # that scene, not the first one
+    original = np.asarray(Image.open(cornell_sample_dir / "pcd0108r.png").convert("RGB"))
+    with Image.open(out) as im:
+        drawn = np.asarray(im.convert("RGB"))
+    assert drawn.shape == original.shape and 0 < np.any(drawn != original, axis=2).mean() < 0.2
 
 
 def test_stats_text_and_json(cornell_sample_dir, capsys):

@@ -49,7 +49,7 @@ def test_sample_first_rectangle_of_pcd0100(cornell_sample_dir):
     assert h == pytest.approx(math.sqrt(680.0))
 
 
-def test_sample_images_load_lazily_with_the_right_shapes(cornell_sample_dir):
+def test_sample_images_load_with_the_right_shapes(cornell_sample_dir):
     scene = CornellDataset(cornell_sample_dir)[3]
     rgb = scene.load_rgb()
     assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8

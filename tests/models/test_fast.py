@@ -91,7 +91,6 @@ def test_original_model_is_untouched():
 
 
 def test_onnx_export_of_fast_path_matches():
-    ort = pytest.importorskip("onnxruntime")
     from fvitgrasp.benchmark.backends import prepare_backend
 
     model = _trained_looking(create_model("fvit_grasp_tiny"))
@@ -99,7 +98,6 @@ def test_onnx_export_of_fast_path_matches():
     prepared = prepare_backend(model, "onnxruntime", "fp32", torch.device("cpu"), x, threads=1)
     with torch.no_grad():
         assert (prepared.fn(x) - model(x)).abs().max() <= 1e-4
-    assert ort is not None
 
 
 @pytest.mark.slow

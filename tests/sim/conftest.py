@@ -9,6 +9,12 @@ import pytest
 
 @pytest.fixture(scope="session")
 def pydrake():
+    """pydrake, or a skip where the sim extra is not installed; under CI (``CI=true``, where
+    ``make test`` installs it) a missing pydrake is a failure, not a skip."""
+    if os.environ.get("CI", "").lower() == "true":
+        import pydrake
+
+        return pydrake
     return pytest.importorskip("pydrake", reason="pydrake (the sim extra) is not installed")
 
 

@@ -273,7 +273,7 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
     assert np.floor(w) * 40 <= proposal.n_points_processed <= np.ceil(w + 1) * 41
     uv = project(transform_points(invert_pose(view.X_WC), proposal.p_W), view.intrinsics)
     assert np.all(np.abs(uv[:, 0] - u) <= w / 2 + 1.5) and np.all(np.abs(uv[:, 1] - v) <= 21.5)
-    assert proposal.t_detector_s >= 0 and proposal.t_method_s >= proposal.t_search_s
+    assert proposal.t_method_s >= proposal.t_search_s
     found = proposal.found
     assert found.feasible.any()
     np.testing.assert_array_equal(found.grasps.seed_index < len(proposal.p_W), True)
@@ -463,7 +463,6 @@ def test_cli_hybrid_episode_with_a_detector_checkpoint(drake_models, scenario, v
     import subprocess
     import sys
 
-    pytest.importorskip("torch")
     u, v = centre_pixel(view, whole_cloud)
     run = subprocess.run([sys.executable, "-c", _CLI_SCRIPT, str(u), str(v), str(tmp_path), OBJECT, str(SEED)],
                          capture_output=True, text=True, timeout=300)

@@ -255,8 +255,9 @@ def test_a_scene_rendered_in_the_cached_context_is_the_one_a_fresh_diagram_rende
 
 def test_an_interrupted_run_records_what_it_finished_and_a_rerun_renders_the_rest(tmp_path, monkeypatch):
     """The manifest is rewritten every few seconds, not after every scene (a 1 MB file by the
-    3600th scene); an interrupted run still records every scene it finished, and a scene on
-    disk that the manifest does not list (killed between two writes) is rendered again."""
+    3600th scene); with that periodic write held off, an interrupted run still records every
+    scene it finished, and a scene on disk that the manifest does not list (killed between
+    two writes) is rendered again."""
     from fvitgrasp.sim import synthetic as S
 
     rendered, stop_at = [], [3]
