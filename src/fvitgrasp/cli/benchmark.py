@@ -47,7 +47,7 @@ def register(subparsers) -> None:
                         "(default: all but cudagraphs; on CUDA all; --quick: eager,fast)")
     p.add_argument("--dtypes", type=_csv(str), default=None,
                    help="comma-separated dtypes fp32,bf16,fp16 (default: fp32,bf16; on CUDA also fp16)")
-    p.add_argument("--batch-sizes", type=_csv(int), default=None, help="comma-separated batch sizes (default: 1,8)")
+    p.add_argument("--batch-sizes", type=_csv(int), default=None, help="comma-separated batch sizes (default: 1,8; --quick: 1,2)")
     p.add_argument("--device", default="cpu", help="torch device, cpu or cuda[:N] (default: cpu)")
     p.add_argument("--img-size", type=int, nargs="+", default=None, metavar="PX",
                    help="input side, or height width; multiples of 32 (default: 224; --quick: 64)")

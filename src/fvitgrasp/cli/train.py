@@ -57,8 +57,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder for checkpoints and logs")
     g = p.add_argument_group("model")
     g.add_argument("--model", default=defaults.model,
-                   help="registered model name: fvit_grasp_s / _m / _b (LITv2-S/M/B), fvit_grasp_tiny "
-                   "(tests), resnet50 (baseline with the same head); an unknown name lists the "
+                   help="registered model name: fvit_grasp_s / _m / _b (LITv2-S/M/B), fvit_grasp_xs "
+                   "(the shipped drake-bin detector's), fvit_grasp_tiny (tests), resnet50 (baseline with the same head); an unknown name lists the "
                    f"registered ones (default: {defaults.model})")
     g.add_argument("--head", choices=HEAD_TYPES, default=defaults.head,
                    help="head / target encoding: rect (x, y, theta, w, h), rect_cossin "
@@ -157,8 +157,9 @@ def register(subparsers) -> None:
                    help="write the Lightning resume checkpoint every N steps "
                    f"(default: {defaults.checkpoint_every}; also at the end and on interruption)")
     g.add_argument("--resume", nargs="?", const="auto", default=None, metavar="CKPT",
-                   help="resume: without a value, from OUT/lightning (the newest of last.ckpt / "
-                   "on_exception.ckpt; fresh start if none); or from the given .ckpt file")
+                   help="resume: without a value, from OUT/lightning (whichever of last.ckpt / "
+                   "on_exception.ckpt got furthest, the newer on a tie, skipping one that does not "
+                   "load; fresh start if none); or from the given .ckpt file")
     g.add_argument("--overwrite", action="store_true",
                    help="start a fresh run in an --out that holds one (default: refuse; --resume continues it)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
