@@ -135,10 +135,10 @@ def test_perception_sees_the_object_only_in_its_bin(running_station, settled):
     assert obs1.p_W[:, 2].min() > 0.015
     np.testing.assert_allclose(np.linalg.norm(obs1.n_W, axis=1), 1.0, atol=1e-9)
     # normals face the camera
-    to_cam = obs1.X_WC[:3, 3] - obs1.p_W
+    to_cam = obs1.view.X_WC[:3, 3] - obs1.p_W
     assert np.all(np.einsum("ni,ni->n", obs1.n_W, to_cam) >= 0)
     # the object is visible in the RGB image: its pixels differ from the empty bin's image
-    assert np.abs(obs1.rgb.astype(int) - obs2.rgb.astype(int)).sum(axis=2).max() > 100
+    assert np.abs(obs1.view.rgb.astype(int) - obs2.view.rgb.astype(int)).sum(axis=2).max() > 100
     # the one back-projection gives the cloud the plain lift-and-crop does (what a method's
     # view_cloud returns), and the pixels it came from (the dataset's object mask): one per
     # point in the crop, each lifting there
@@ -149,9 +149,9 @@ def test_perception_sees_the_object_only_in_its_bin(running_station, settled):
     np.testing.assert_array_equal(obs1.n_W, n_W)
     np.testing.assert_array_equal(view_cloud(view)[0], p_W)
     assert obs1.n_points_raw == n_raw == len(obs1.pixels_in_crop) > len(obs1.p_W)
-    v, u = np.divmod(obs1.pixels_in_crop, obs1.depth.shape[1])
-    q_W = transform_points(obs1.X_WC, backproject(u, v, obs1.depth[v, u], view.intrinsics))
-    assert np.all((q_W >= obs1.crop_lo_W - 1e-9) & (q_W <= obs1.crop_hi_W + 1e-9))
+    v, u = np.divmod(obs1.pixels_in_crop, obs1.view.depth.shape[1])
+    q_W = transform_points(obs1.view.X_WC, backproject(u, v, obs1.view.depth[v, u], view.intrinsics))
+    assert np.all((q_W >= obs1.view.crop_lo_W - 1e-9) & (q_W <= obs1.view.crop_hi_W + 1e-9))
 
 
 def test_gripper_clearance_check(drake_models, scenario):

@@ -56,6 +56,8 @@ def test_jaw_rectangle_of_a_known_grasp_projects_to_its_pixel_size():
 def test_bad_settings_are_named():
     with pytest.raises(ValueError, match="max_positives"):
         SyntheticConfig(max_positives=0)
+    with pytest.raises(ValueError, match="label_grasps"):
+        SyntheticConfig(label_grasps=0)
     with pytest.raises(ValueError, match="camera_jitter"):
         SyntheticConfig(camera_jitter=-0.1)
     with pytest.raises(ValueError, match="drop must be one of"):
@@ -227,6 +229,14 @@ def test_rerun_resumes_without_rendering(generated, capsys):
     assert main(args + ["--max-positives", "2"]) == 1
     err = capsys.readouterr().err
     assert "manifest.json: written with other settings (max_positives" in err and "Traceback" not in err
+    assert main(args + ["--label-grasps", "400"]) == 1
+    assert "other settings (label_grasps" in capsys.readouterr().err
+    # a manifest written before the setting existed (it labelled the best 100 then) resumes
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["config"]["label_grasps"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(args) == 0
+    assert "resuming: 2 of 2 scenes" in capsys.readouterr().out
 
 
 @pytest.mark.sim

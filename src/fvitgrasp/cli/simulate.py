@@ -87,10 +87,11 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--object", default=None,
-                   help=f"object for one episode (default 006_mustard_bottle); one of {OBJECTS_HELP}")
+                   help=f"object for one episode (default: the --scenario file's, else 006_mustard_bottle); "
+                        f"one of {OBJECTS_HELP}")
     p.add_argument("--seed", type=int, default=None,
-                   help="seed of the object's random drop; with --trials the first seed "
-                        "(default: the --scenario file's, else 0)")
+                   help="seed of the object's random drop (default: the --scenario file's, else 0); with "
+                        "--trials the first seed (default 0)")
     p.add_argument("--trials", type=int, default=0,
                    help="run N seeded episodes over the objects instead of one (default 0: one episode)")
     p.add_argument("--objects", default=None,
@@ -110,6 +111,9 @@ def register(subparsers) -> None:
     p.add_argument("--max-positives", "--top-k", dest="max_positives", type=int, default=24,
                    help="--generate-dataset: at most this many positives per scene: the distinct feasible "
                         "grasps, best first (default 24)")
+    p.add_argument("--label-grasps", type=int, default=100,
+                   help="--generate-dataset: the sampler's best antipodal candidates per scene that are "
+                        "checked against the bins; the distinct feasible ones are the positives (default 100)")
     p.add_argument("--n-negatives", type=int, default=3,
                    help="--generate-dataset: negative (rejected) rectangles per scene (default 3)")
     p.add_argument("--camera-jitter", type=float, default=0.02,
@@ -363,6 +367,7 @@ def _generate(args, objects) -> int:
     base = _scenario(args, objects[0], 0) if args.scenario is not None else None
     config = SyntheticConfig(objects=tuple(objects), seed_offset=args.seed_offset,
                              drop=args.drop or "whole-bin", max_positives=args.max_positives,
+                             label_grasps=args.label_grasps,
                              n_negatives=args.n_negatives, camera_jitter=args.camera_jitter,
                              n_looks=args.n_looks, base_scenario=base)
     from fvitgrasp.atomic import lock_folder

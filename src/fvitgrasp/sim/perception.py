@@ -43,18 +43,11 @@ class CloudSettings:
 
 @dataclass
 class BinObservation:
-    """What one camera saw of one bin: images, camera model and the object's cloud in world."""
+    """One camera's view of one bin and the object's whole cloud in world, built from it."""
 
-    bin_name: str
-    camera_name: str
-    rgb: np.ndarray        # (H, W, 3) uint8
-    depth: np.ndarray      # (H, W) float32, metres, inf/0 invalid
-    intrinsics: CameraIntrinsics
-    X_WC: np.ndarray       # (4, 4)
+    view: BinView
     p_W: np.ndarray        # (N, 3) cropped, downsampled
     n_W: np.ndarray        # (N, 3) unit normals towards the camera
-    crop_lo_W: np.ndarray
-    crop_hi_W: np.ndarray
     n_points_raw: int      # points in the crop before downsampling
     pixels_in_crop: np.ndarray  # (n_points_raw,) flat indices v * W + u of those points' pixels
 
@@ -299,5 +292,4 @@ def observe_bin(station, context, bin_name: str, settings: CloudSettings | None 
     view = look(station, context, bin_name, settings)
     p_in, pixels = crop_to_bin(view)
     p_W, n_W, n_raw = cloud_from_cropped(p_in, view.X_WC, settings)
-    return BinObservation(view.bin_name, view.camera_name, view.rgb, view.depth, view.intrinsics, view.X_WC,
-                          p_W, n_W, view.crop_lo_W, view.crop_hi_W, n_raw, pixels)
+    return BinObservation(view, p_W, n_W, n_raw, pixels)

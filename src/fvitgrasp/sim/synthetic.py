@@ -80,8 +80,10 @@ class SyntheticConfig:
     the search's ranking order with near-duplicates dropped (a grasp whose rectangle centre
     is within ``dedup_px`` pixels *and* whose angle is within ``dedup_deg`` of one already
     kept), so an object seen from above gets the range of angles a person would label.
-    ``n_negatives``: rejected candidates per scene; ``jaw_margin`` (m): free opening drawn
-    beside the object on each side.
+    ``label_grasps``: how many of the sampler's antipodal candidates (best scored first) are
+    checked against the bins and labelled; the distinct feasible ones among them are the
+    positives. ``n_negatives``: rejected candidates per scene; ``jaw_margin`` (m): free
+    opening drawn beside the object on each side.
 
     Domain randomisation (each drawn per scene from the scene's seed; 0 switches it off):
     ``camera_jitter`` (m): uniform +- displacement of the camera position (the look-at
@@ -94,6 +96,7 @@ class SyntheticConfig:
     seed_offset: int = 1000
     drop: str = "whole-bin"
     max_positives: int = 24
+    label_grasps: int = 100
     dedup_px: float = 8.0
     dedup_deg: float = 15.0
     n_negatives: int = 3
@@ -108,6 +111,7 @@ class SyntheticConfig:
         checks = [
             (self.drop in DROP_DISTRIBUTIONS, f"drop must be one of {DROP_DISTRIBUTIONS}, found {self.drop!r}"),
             (self.max_positives >= 1, f"max_positives must be >= 1, found {self.max_positives}"),
+            (self.label_grasps >= 1, f"label_grasps must be >= 1, found {self.label_grasps}"),
             (self.dedup_px >= 0, f"dedup_px must be >= 0, found {self.dedup_px}"),
             (self.dedup_deg >= 0, f"dedup_deg must be >= 0, found {self.dedup_deg}"),
             (self.n_negatives >= 0, f"n_negatives must be >= 0, found {self.n_negatives}"),
@@ -168,6 +172,9 @@ class SceneLabels:
     info: dict = field(default_factory=dict)
     mask: np.ndarray | None = None  # (H, W) bool, the object's pixels
 
+
+#: what a manifest written before a setting existed had, so that such a folder resumes
+RECORD_DEFAULTS_BEFORE = {"label_grasps": 100}
 
 #: The grasp search the labels come from: every feasible candidate is checked, with the
 #: settings the shipped ``drake-bin`` data was generated with (fixed seed count, no
@@ -254,7 +261,7 @@ def distinct_positives(corners: np.ndarray, dedup_px: float, dedup_deg: float, c
 def object_mask(obs) -> np.ndarray:
     """(H, W) bool: the pixels whose depth lifts into the bin's cropped interior, i.e. the
     object (the only thing in the bin) as the perception crop sees it."""
-    H, W = obs.depth.shape
+    H, W = obs.view.depth.shape
     mask = np.zeros(H * W, dtype=bool)
     mask[obs.pixels_in_crop] = True
     return mask.reshape(H, W)
@@ -297,15 +304,16 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     source = scenario.bins[0].name
     obs = perception.observe_bin(_Scene(diagram, scenario), context, source)
     info = {"object": scenario.object, "seed": scenario.seed, "n_cloud_points": int(len(obs.p_W)),
-            "camera": obs.camera_name}
+            "camera": obs.view.camera_name}
     empty = np.zeros((0, 4, 2))
     mask = object_mask(obs)
     if len(obs.p_W) < 30:
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
-        return SceneLabels(obs.rgb, obs.depth, empty, empty, X_WO, info, mask)
+        return SceneLabels(obs.view.rgb, obs.view.depth, empty, empty, X_WO, info, mask)
     # the lever arm about the cloud's mean, as when the shipped data was made (the episodes'
     # search now takes the footprint's middle, a closer stand-in for the centre of mass)
-    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker, settings=LABEL_SEARCH,
+    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker,
+                          settings=dataclasses.replace(LABEL_SEARCH, max_grasps=config.label_grasps),
                           object_centre_W=obs.p_W.mean(axis=0))
     verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(), scenario.bins[0].floor_z_W())
     # an episode ends such a scene as "ungraspable" before any detector looks at it
@@ -313,12 +321,12 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     g = found.grasps
     pos_idx = found.order
     neg_idx = np.flatnonzero(~found.feasible)[: config.n_negatives] if len(g) else np.zeros(0, int)
-    pos = grasp_rect_corners(g.X_WG[pos_idx], g.width[pos_idx], obs.intrinsics, obs.X_WC,
+    pos = grasp_rect_corners(g.X_WG[pos_idx], g.width[pos_idx], obs.view.intrinsics, obs.view.X_WC,
                              jaw_margin=config.jaw_margin) if len(pos_idx) else empty
-    neg = grasp_rect_corners(g.X_WG[neg_idx], g.width[neg_idx], obs.intrinsics, obs.X_WC,
+    neg = grasp_rect_corners(g.X_WG[neg_idx], g.width[neg_idx], obs.view.intrinsics, obs.view.X_WC,
                              jaw_margin=config.jaw_margin) if len(neg_idx) else empty
     # a rectangle must be finite and inside the image to be a usable label
-    H, W = obs.rgb.shape[:2]
+    H, W = obs.view.rgb.shape[:2]
 
     def _ok(c: np.ndarray) -> np.ndarray:
         return np.isfinite(c).all(axis=(1, 2)) & (c[..., 0] >= 0).all(1) & (c[..., 0] <= W - 1).all(1) \
@@ -330,7 +338,7 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
                 n_positives=int(len(pos)), n_negatives=int(len(neg)))
     if len(pos) == 0:
         info["skipped"] = found.reason or "no feasible grasp projects inside the image"
-    return SceneLabels(obs.rgb, obs.depth, pos, neg, X_WO, info, mask)
+    return SceneLabels(obs.view.rgb, obs.view.depth, pos, neg, X_WO, info, mask)
 
 
 def _write_rects(path: Path, corners: np.ndarray) -> None:
@@ -482,6 +490,8 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
     manifest = _load_manifest(manifest_path)
     cfg_record = config.record(objects)
     old = manifest.get("config")
+    if old is not None:
+        old = {**RECORD_DEFAULTS_BEFORE, **old}
     if old is not None and old != cfg_record:
         changed = sorted(k for k in set(old) | set(cfg_record) if old.get(k) != cfg_record.get(k))
         raise ValueError(f"{manifest_path}: written with other settings ({', '.join(changed)}: "
