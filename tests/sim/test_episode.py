@@ -271,26 +271,3 @@ def test_a_bottle_on_its_side_is_lifted_clear_of_the_rim(drake_models):
     assert rec.object_extents["height_m"] < 0.1  # on its side, as dropped
     rec = _whole_bin_hybrid_episode("006_mustard_bottle", 5100, rect, options=EpisodeOptions(lift_clearance=0.013))
     assert not rec.success and "outside both bins" in rec.reason
-
-
-@pytest.mark.slow
-def test_a_bottle_that_turns_in_the_pads_at_the_lift_is_released_and_picked_again(drake_models):
-    """A mustard bottle lying on its broad side and the rectangle the shipped detector gave on
-    it (drop seed 7605, the 7600 compare): every grasp in that region closes across the
-    bottle's 9.5 cm body. At the lift the bottle turned 65 degrees about the closing axis in
-    the pads, and it slid out while carried and landed outside both bins. Now a turn of more
-    than ``max_lift_turn_deg`` between the squeeze and the end of the lift releases the bottle
-    over the source bin, and the re-pick (from the whole bin) places it."""
-    from fvitgrasp.sim.episode import EpisodeOptions, rotation_angle_deg
-
-    rect = [331.32, 277.43, 0.33, 74.43, 13.34]
-    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 7605, rect, options=EpisodeOptions(max_lift_turn_deg=None))
-    assert not rec.success and "outside both bins" in rec.reason and rec.n_lift_releases == 0
-    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 7605, rect)
-    assert rec.success, rec.reason
-    assert rec.n_lift_releases == 1 and rec.n_attempts == 2
-    # the angle itself: a quarter turn about any axis, and none
-    X = np.eye(4)
-    Y = np.eye(4)
-    Y[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
-    assert rotation_angle_deg(X, Y) == pytest.approx(90.0) and rotation_angle_deg(Y, Y) == pytest.approx(0.0, abs=1e-6)

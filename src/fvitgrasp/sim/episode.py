@@ -94,7 +94,6 @@ class EpisodeResult:
     tips: list = field(default_factory=list)  # each tip tried: what it did, whether it planned
     n_straight_down: int = 0             # searches again for straight-down approaches only, after
                                          # no candidate planned (see proposers.straight_down)
-    n_lift_releases: int = 0             # picks released after the lift: the object turned in the pads
     object_extents: dict = field(default_factory=dict)
     proposals: list = field(default_factory=list)
     X_WO_final: list = field(default_factory=list)
@@ -151,12 +150,6 @@ class EpisodeOptions:
     straight_down_retry: bool = True     # no candidate planned: search again, straight down only
     lift_clearance: float = 0.06         # m above the bins' rims that the object's lowest possible
                                          # point (the floor it rests on) is lifted to before it is carried
-    max_lift_turn_deg: float | None = 20.0  # the object turned more than this in the pads between the
-                                         # squeeze and the end of the lift: released over the source
-                                         # bin and picked again instead of carried (a lying mustard
-                                         # bottle taken across its body turned 65 degrees and fell while
-                                         # carried, drop seed 7605; 14 picks that held turned <= 1.2);
-                                         # None: never
 
 
 class EpisodeTools:
@@ -325,39 +318,11 @@ class _Episode:
         self.station.iiwa_source.UpdateTrajectory(plan.q_traj)
         self.station.wsg_source.UpdateTrajectory(plan.wsg_traj)
         key, keyframe = picture
-        if self.opts.max_lift_turn_deg is not None and {"grasp", "lift"} <= set(plan.times):
-            timings = self.scenario.timings
-            self.sim.AdvanceTo(plan.times["grasp"] + timings.close_time + timings.squeeze_time)
-            X_GO_held = self.object_in_gripper()
-            self.sim.AdvanceTo(plan.times["lift"])
-            if keyframe == "lift" and self.opts.pictures:
-                self.picture(key)
-            if rotation_angle_deg(X_GO_held, self.object_in_gripper()) > self.opts.max_lift_turn_deg:
-                self.release_here()
-                self.rec.t_execution_wall_s += time.perf_counter() - t0
-                return
-        if self.opts.pictures and keyframe in plan.times and self.ctx.get_time() < plan.times[keyframe]:
+        if self.opts.pictures and keyframe in plan.times:
             self.sim.AdvanceTo(plan.times[keyframe])
             self.picture(key)
         self.sim.AdvanceTo(plan.t_end + self.scenario.timings.final_settle_time)
         self.rec.t_execution_wall_s += time.perf_counter() - t0
-
-    def object_in_gripper(self) -> np.ndarray:
-        """X_GO: the object's pose in the gripper body's frame, now."""
-        wsg = self.plant.GetBodyByName("body", self.station.handles.wsg)
-        return np.linalg.inv(self.plant.EvalBodyPoseInWorld(self.plant_ctx, wsg).GetAsMatrix4()) @ self.object_pose()
-
-    def release_here(self) -> None:
-        """Stop the arm where it is and open the gripper (over the source bin, after the
-        lift): the object falls back in, and the episode's next look picks it again."""
-        from fvitgrasp.sim.station import constant_trajectory
-
-        t = self.ctx.get_time()
-        q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
-        self.station.iiwa_source.UpdateTrajectory(constant_trajectory(q_now, t + 10.0))
-        self.station.wsg_source.UpdateTrajectory(self.tools.planner.hold_open(t, t + 10.0))
-        self.sim.AdvanceTo(t + self.scenario.timings.open_time + self.scenario.timings.final_settle_time)
-        self.rec.n_lift_releases += 1
 
     def clock_first_plan(self, t_start: float) -> None:
         """Stop the paper's clock (start to the first completed plan, or to the decision that
@@ -577,12 +542,6 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     return ep.finish("", t_episode)
 
 
-def rotation_angle_deg(X_A: np.ndarray, X_B: np.ndarray) -> float:
-    """The angle (degrees) of the rotation that takes pose ``X_A``'s orientation to ``X_B``'s."""
-    R = np.asarray(X_A)[:3, :3].T @ np.asarray(X_B)[:3, :3]
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
 def repeats_a_failure(X_WG: np.ndarray, failed: list, distance: float = 0.02, angle_deg: float = 30.0) -> bool:
     """Whether ``X_WG`` is (nearly) one of the ``failed`` grasps (executed, did not hold):
     its origin within ``distance`` (m) and its closing axis within ``angle_deg`` of one of
@@ -783,7 +742,6 @@ def summarize(records: list[dict]) -> dict:
     summary["n_fallbacks"] = int(sum(r.get("n_region_fallbacks", 0) for r in records))
     summary["n_tips"] = int(sum(r.get("n_tips", 0) for r in records))
     summary["n_straight_down"] = int(sum(r.get("n_straight_down", 0) for r in records))
-    summary["n_lift_releases"] = int(sum(r.get("n_lift_releases", 0) for r in records))
     failures: dict = {}
     for r in records:
         if not r["success"]:
