@@ -122,7 +122,10 @@ def _on_gpu(accelerator: str) -> bool:
     return accelerator in ("cuda", "gpu") or (accelerator == "auto" and torch.cuda.is_available())
 
 
-def _cpu_bf16() -> bool:
+def _cpu_bf16(given: bool | None = None) -> bool:
+    """Whether this CPU computes bf16 natively: ``given`` when set, else as oneDNN reports."""
+    if given is not None:
+        return given
     import torch
 
     from fvitgrasp.inference import native_bf16
@@ -141,7 +144,7 @@ def resolve_precision(precision: str, accelerator: str, cpu_bf16: bool | None = 
         return precision
     if _on_gpu(accelerator):
         return "16-mixed"
-    return "bf16-mixed" if (_cpu_bf16() if cpu_bf16 is None else cpu_bf16) else "32-true"
+    return "bf16-mixed" if _cpu_bf16(cpu_bf16) else "32-true"
 
 
 def precision_warning(precision: str, accelerator: str, cpu_bf16: bool | None = None) -> str | None:
@@ -150,7 +153,7 @@ def precision_warning(precision: str, accelerator: str, cpu_bf16: bool | None = 
     batch of 32 at 192 px on a 2-core AMD EPYC with AVX2 only)."""
     if precision != "bf16-mixed" or _on_gpu(accelerator):
         return None
-    if _cpu_bf16() if cpu_bf16 is None else cpu_bf16:
+    if _cpu_bf16(cpu_bf16):
         return None
     return ("--precision bf16-mixed on a CPU without native bf16 (no AVX512-BF16 or AMX): every bf16 "
             "operation is emulated, ~10x slower than 32-true (26 s against 2.4 s per batch of 32 at "
