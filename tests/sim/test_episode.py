@@ -70,7 +70,8 @@ def test_a_flat_cracker_box_ends_quickly_as_ungraspable(drake_models):
     # out of the gripper onto bin2's rim ("object ended outside both bins")
     ("006_mustard_bottle", 101, "diagonal squeeze"),
     # a gelatin box leaning on a wall: the only feasible grasps pinched its top edge with the
-    # fingertips and slipped off three times ("object ended in bin1")
+    # fingertips and slipped off three times ("object ended in bin1"). Now the pick holds,
+    # though the box swings ~69 degrees in the pads to hang at the lift (the camera sees it)
     ("009_gelatin_box", 100, "pinch on the top edge"),
     # a standing mustard bottle taken from above at 30 degrees: the plan bent joint 6 to 2.0
     # rad, the station's plant pressed link 7 into link 5 (up to 470 N) from the pre-grasp on,
@@ -90,6 +91,8 @@ def test_grasps_that_slipped_now_hold(drake_models, obj, seed, before):
     rec = run_episode(scenario)
     assert rec.success, f"{before}: {rec.reason}"
     assert rec.n_attempts == 1
+    if obj == "009_gelatin_box":
+        assert rec.lift_turns_deg[0] > 45  # turned to hang, and held: why turned picks are carried on
     x, y, _ = np.asarray(rec.X_WO_final)[:3, 3]
     assert abs(x) < 0.15 and abs(y + 0.58) < 0.2  # set down in the middle of bin2, away from the rims
 
@@ -271,3 +274,25 @@ def test_a_bottle_on_its_side_is_lifted_clear_of_the_rim(drake_models):
     assert rec.object_extents["height_m"] < 0.1  # on its side, as dropped
     rec = _whole_bin_hybrid_episode("006_mustard_bottle", 5100, rect, options=EpisodeOptions(lift_clearance=0.013))
     assert not rec.success and "outside both bins" in rec.reason
+
+
+@pytest.mark.slow
+def test_a_bottle_the_camera_sees_turn_in_the_pads_is_put_back_and_picked_again(drake_models):
+    """A mustard bottle lying on its broad side and the rectangle the shipped detector gave on
+    it (drop seed 7605, the 7600 compare): every grasp in that region closes across the
+    bottle's 9.5 cm body. At the lift the bottle turned ~65 degrees about the closing axis in
+    the pads, slid out while carried and landed outside both bins. The source camera, watching
+    the pads at the end of the squeeze and of the lift (sim.holding), measures that turn; with
+    ``put_back_turn_deg`` the arm puts the bottle back and the re-pick (from the whole bin)
+    places it. Carried on (the default), it is lost again."""
+    from fvitgrasp.sim.episode import EpisodeOptions
+
+    rect = [331.32, 277.43, 0.33, 74.43, 13.34]
+    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 7605, rect)
+    assert not rec.success and "outside both bins" in rec.reason
+    assert rec.n_lift_releases == 0 and len(rec.lift_turns_deg) == 1 and rec.lift_turns_deg[0] > 45
+    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 7605, rect, options=EpisodeOptions(put_back_turn_deg=20.0))
+    assert rec.success, rec.reason
+    assert rec.n_lift_releases == 1 and rec.n_attempts == 2
+    first, second = rec.lift_turns_deg
+    assert first > 45 and second < 5  # the turn, then a pick that held
