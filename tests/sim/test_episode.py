@@ -34,6 +34,8 @@ def test_one_episode_moves_the_object_to_the_other_bin(drake_models, tmp_path):
     assert rec["t_detector_s"] == 0 and rec["n_region_fallbacks"] == 0 and not rec["ungraspable"]
     assert rec["t_method_s"] == pytest.approx(rec["t_cloud_s"] + rec["t_grasp_search_s"])
     assert rec["n_points_processed"] > rec["n_cloud_points"] > 100
+    assert len(rec["lift_turns_deg"]) == rec["n_attempts"] and rec["lift_turns_deg"][0] < 5  # one pick, held still
+    assert summary["n_turned_picks"] == 0
     # the object's final position lies inside bin2's interior (bin2 centre at (0, -0.58))
     x, y, z = (row[3] for row in rec["X_WO_final"][:3])
     assert abs(x) < 0.195 and abs(y + 0.58) < 0.265 and 0.015 < z < 0.225
@@ -271,28 +273,16 @@ def test_a_bottle_on_its_side_is_lifted_clear_of_the_rim(drake_models):
     rect = [400.17, 292.68, 0.22, 53.63, 13.13]
     rec = _whole_bin_hybrid_episode("006_mustard_bottle", 5100, rect)
     assert rec.success and rec.n_attempts == 1, rec.reason
+    assert rec.lift_turns_deg[0] > 40  # it swings ~50 degrees in the pads at the lift, and still holds
     assert rec.object_extents["height_m"] < 0.1  # on its side, as dropped
     rec = _whole_bin_hybrid_episode("006_mustard_bottle", 5100, rect, options=EpisodeOptions(lift_clearance=0.013))
     assert not rec.success and "outside both bins" in rec.reason
 
 
-@pytest.mark.slow
-def test_a_bottle_the_camera_sees_turn_in_the_pads_is_put_back_and_picked_again(drake_models):
-    """A mustard bottle lying on its broad side and the rectangle the shipped detector gave on
-    it (drop seed 7605, the 7600 compare): every grasp in that region closes across the
-    bottle's 9.5 cm body. At the lift the bottle turned ~65 degrees about the closing axis in
-    the pads, slid out while carried and landed outside both bins. The source camera, watching
-    the pads at the end of the squeeze and of the lift (sim.holding), measures that turn; with
-    ``put_back_turn_deg`` the arm puts the bottle back and the re-pick (from the whole bin)
-    places it. Carried on (the default), it is lost again."""
-    from fvitgrasp.sim.episode import EpisodeOptions
+def test_turn_angles_and_turned_picks():
+    from fvitgrasp.sim.episode import TURNED_DEG, rotation_angle_deg, turned_picks
 
-    rect = [331.32, 277.43, 0.33, 74.43, 13.34]
-    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 7605, rect)
-    assert not rec.success and "outside both bins" in rec.reason
-    assert rec.n_lift_releases == 0 and len(rec.lift_turns_deg) == 1 and rec.lift_turns_deg[0] > 45
-    rec = _whole_bin_hybrid_episode("006_mustard_bottle", 7605, rect, options=EpisodeOptions(put_back_turn_deg=20.0))
-    assert rec.success, rec.reason
-    assert rec.n_lift_releases == 1 and rec.n_attempts == 2
-    first, second = rec.lift_turns_deg
-    assert first > 45 and second < 5  # the turn, then a pick that held
+    X, Y = np.eye(4), np.eye(4)
+    Y[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # a quarter turn about x
+    assert rotation_angle_deg(X, Y) == pytest.approx(90.0) and rotation_angle_deg(Y, Y) == pytest.approx(0.0, abs=1e-6)
+    assert turned_picks([0.3, TURNED_DEG + 0.1, None, 95.0, TURNED_DEG]) == 2

@@ -25,7 +25,6 @@ from pathlib import Path
 
 from fvitgrasp.cli.simulate import OBJECTS_HELP, add_detector_arguments
 from fvitgrasp.pretrained import resolve_refiner
-from fvitgrasp.sim.holding import TURNED_DEG
 
 METHODS = ("geometric", "hybrid")
 
@@ -199,11 +198,6 @@ def rerun_command(failure: dict, flags: str) -> str:
             f"--method {failure['method']} {flags}".strip())
 
 
-def _turned(summary: dict) -> str:
-    """Picks that turned in the pads, with those put back in brackets."""
-    return f"{summary.get('n_turned_picks', 0)} ({summary.get('n_lift_releases', 0)})"
-
-
 def _cell(summary: dict, key: str, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
     t = summary.get("times", {}).get(key) or summary.get("counts", {}).get(key)
     return fmt.format(t["mean"] * scale) if t else "-"
@@ -211,6 +205,8 @@ def _cell(summary: dict, key: str, scale: float = 1.0, fmt: str = "{:.3f}") -> s
 
 def markdown_table(report: dict) -> str:
     """The comparison as a Markdown table (means per episode)."""
+    from fvitgrasp.sim.episode import TURNED_DEG
+
     g, h, r = report["geometric"], report["hybrid"], report["ratios"]
 
     def rate(s, key, n_key):
@@ -240,7 +236,8 @@ def markdown_table(report: dict) -> str:
         ("objects tipped off a wall", str(g.get("n_tips", 0)), str(h.get("n_tips", 0)), ""),
         ("straight-down searches after nothing planned", str(g.get("n_straight_down", 0)),
          str(h.get("n_straight_down", 0)), ""),
-        (f"picks the camera saw turn > {TURNED_DEG:g} deg in the pads (put back)", _turned(g), _turned(h), ""),
+        (f"picks that turned > {TURNED_DEG:g} deg in the pads at the lift (true poses)", str(g.get("n_turned_picks", 0)),
+         str(h.get("n_turned_picks", 0)), ""),
     ]
     lines = ["| per episode (mean) | geometric | hybrid | geometric / hybrid |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]

@@ -8,8 +8,6 @@
 - :mod:`~fvitgrasp.sim.perception` — render RGB-D, cloud of a bin's interior.
 - :mod:`~fvitgrasp.sim.grasping` — antipodal search + Drake clearance checks + ranking.
 - :mod:`~fvitgrasp.sim.planner` — keyframe IK, joint trajectory, WSG schedule.
-- :mod:`~fvitgrasp.sim.holding` — the source camera's view of the pads: did the lifted
-  object turn in them?
 - :mod:`~fvitgrasp.sim.episode` — one episode -> :class:`EpisodeResult`; trial summaries.
 
 See ``docs/simulation.md``.

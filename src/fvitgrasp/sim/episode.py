@@ -94,10 +94,9 @@ class EpisodeResult:
     tips: list = field(default_factory=list)  # each tip tried: what it did, whether it planned
     n_straight_down: int = 0             # searches again for straight-down approaches only, after
                                          # no candidate planned (see proposers.straight_down)
-    n_lift_releases: int = 0             # picks released over the source bin after the lift: the
-                                         # camera saw the object turn in the pads (sim.holding)
-    lift_turns_deg: list = field(default_factory=list)  # per executed pick, the turn the camera
-                                         # measured between the squeeze and the lift (None: unmeasured)
+    lift_turns_deg: list = field(default_factory=list)  # per executed pick, how far the object
+                                         # turned in the pads between the end of the squeeze and the
+                                         # end of the lift (the simulator's truth: a diagnostic)
     object_extents: dict = field(default_factory=dict)
     proposals: list = field(default_factory=list)
     X_WO_final: list = field(default_factory=list)
@@ -154,16 +153,6 @@ class EpisodeOptions:
     straight_down_retry: bool = True     # no candidate planned: search again, straight down only
     lift_clearance: float = 0.06         # m above the bins' rims that the object's lowest possible
                                          # point (the floor it rests on) is lifted to before it is carried
-    watch_lift: bool = True              # the source camera measures how far the object turned in the
-                                         # pads between the end of the squeeze and the end of the lift
-                                         # (sim.holding; lift_turns_deg, per pick)
-    put_back_turn_deg: float | None = None  # put a pick that turned more than this back into the source
-                                         # bin and pick again, while picks are left (None: carry every
-                                         # pick on). Off: of three turned picks traced, one was lost in
-                                         # the carry (a mustard bottle, drop seed 7605, 63 degrees
-                                         # measured) and two held (69 and 50 degrees true: a gelatin
-                                         # box, seed 100; a mustard bottle, seed 5100), and a put-back
-                                         # cost the bottle of seed 5100 its episode
 
 
 class EpisodeTools:
@@ -325,85 +314,34 @@ class _Episode:
                     bent.append(rank)
         return None, reasons
 
-    def execute(self, plan, source: str | None = None, object_points_W: np.ndarray | None = None,
-                put_back: bool = True, picture: tuple[str, str] = ("during", "lift")) -> bool:
+    def execute(self, plan, picture: tuple[str, str] = ("during", "lift")) -> None:
         """Follow ``plan`` to its end and let things settle; with pictures on, the picture
         camera's frame ``picture[0]`` is taken on arrival at keyframe ``picture[1]``.
 
-        With ``EpisodeOptions.watch_lift`` and the look's ``object_points_W`` of ``source``
-        given, ``source``'s camera watches the pads at the end of the squeeze and at the end
-        of the lift (:mod:`fvitgrasp.sim.holding`) and the turn is recorded. With
-        ``EpisodeOptions.put_back_turn_deg`` set and ``put_back`` (another pick is allowed),
-        an object that turned more than that is put back: the arm stops over the source bin,
-        the gripper opens, and False is returned. On the last pick it is carried anyway: put
-        back, it would be a certain failure."""
-        from fvitgrasp.sim.holding import turn_in_pads
-
+        How far the object turned in the pads between the end of the squeeze and the end of
+        the lift is recorded (``lift_turns_deg``). It is read from the simulator's true poses,
+        so it is a diagnostic for the record and never steers the robot."""
         t0 = time.perf_counter()
         self.station.iiwa_source.UpdateTrajectory(plan.q_traj)
         self.station.wsg_source.UpdateTrajectory(plan.wsg_traj)
         key, keyframe = picture
-        watch = (self.opts.watch_lift and source is not None and object_points_W is not None
-                 and len(object_points_W) and {"grasp", "lift"} <= set(plan.times))
-        if watch:
+        if {"grasp", "lift"} <= set(plan.times):
             tm = self.scenario.timings
             self.sim.AdvanceTo(plan.times["grasp"] + tm.close_time + tm.squeeze_time)
-            reach = self.pads_reach(object_points_W, plan.poses["grasp"])
-            held = self.points_near_pads(source, reach)
+            X_GO_squeezed = self.object_in_gripper()
             self.sim.AdvanceTo(plan.times["lift"])
-            if self.opts.pictures and keyframe == "lift":
-                self.picture(key)
-            turn = turn_in_pads(held, self.points_near_pads(source, reach))
-            self.rec.lift_turns_deg.append(round(turn.angle_deg, 1) if turn.measured else None)
-            limit = self.opts.put_back_turn_deg
-            if put_back and limit is not None and turn.measured and turn.angle_deg > limit:
-                self.release_here()
-                self.rec.t_execution_wall_s += time.perf_counter() - t0
-                return False
-        if self.opts.pictures and keyframe in plan.times and self.ctx.get_time() < plan.times[keyframe]:
-            self.sim.AdvanceTo(plan.times[keyframe])
+            self.rec.lift_turns_deg.append(round(rotation_angle_deg(X_GO_squeezed, self.object_in_gripper()), 1))
+        if self.opts.pictures and keyframe in plan.times:
+            if self.ctx.get_time() < plan.times[keyframe]:
+                self.sim.AdvanceTo(plan.times[keyframe])
             self.picture(key)
         self.sim.AdvanceTo(plan.t_end + self.scenario.timings.final_settle_time)
         self.rec.t_execution_wall_s += time.perf_counter() - t0
-        return True
 
-    @staticmethod
-    def pads_reach(object_points_W: np.ndarray, X_WG: np.ndarray) -> float:
-        """How far from the pads' middle (at the planned grasp ``X_WG``) the object reaches:
-        its farthest point in the look before the pick, plus a margin."""
-        from fvitgrasp.sim.holding import REACH_MARGIN, pads_centre_G
-
-        centre_W = np.asarray(X_WG)[:3, :3] @ pads_centre_G() + np.asarray(X_WG)[:3, 3]
-        return float(np.linalg.norm(np.asarray(object_points_W) - centre_W, axis=1).max() + REACH_MARGIN)
-
-    def points_near_pads(self, source: str, reach: float) -> np.ndarray:
-        """The object's points around the pads in G, now: ``source``'s depth image and the
-        gripper's pose and opening from the joint positions (no true object pose)."""
-        from fvitgrasp.sim.holding import points_near_pads
-        from fvitgrasp.sim.perception import CloudSettings, bin_interior_box, intrinsics_of
-
-        scenario = self.scenario
-        spec, box = scenario.camera_for_bin(source), scenario.bin(source)
-        depth = self.station.diagram.GetOutputPort(f"{spec.name}.depth").Eval(self.ctx).data
+    def object_in_gripper(self) -> np.ndarray:
+        """X_GO: the object's true pose in the gripper body's frame, now (diagnostics only)."""
         wsg = self.plant.GetBodyByName("body", self.station.handles.wsg)
-        X_WG = self.plant.EvalBodyPoseInWorld(self.plant_ctx, wsg).GetAsMatrix4()
-        q_wsg = self.plant.GetPositions(self.plant_ctx, self.station.handles.wsg)
-        settings = CloudSettings()
-        lo, hi = bin_interior_box(box, settings.wall_margin, settings.floor_margin, settings.above_rim)
-        return points_near_pads(depth, intrinsics_of(spec), spec.X_WC(), tuple(spec.depth_range), X_WG,
-                                float(q_wsg[1] - q_wsg[0]), reach, lo, hi, box.rim_z_W())
-
-    def release_here(self) -> None:
-        """Stop the arm where it is and open the gripper (over the source bin, after the
-        lift): the object falls back in, and the episode's next look picks it again."""
-        from fvitgrasp.sim.station import constant_trajectory
-
-        t = self.ctx.get_time()
-        q_now = self.plant.GetPositions(self.plant_ctx, self.station.handles.iiwa)
-        self.station.iiwa_source.UpdateTrajectory(constant_trajectory(q_now, t + 10.0))
-        self.station.wsg_source.UpdateTrajectory(self.tools.planner.hold_open(t, t + 10.0))
-        self.sim.AdvanceTo(t + self.scenario.timings.open_time + self.scenario.timings.final_settle_time)
-        self.rec.n_lift_releases += 1
+        return np.linalg.inv(self.plant.EvalBodyPoseInWorld(self.plant_ctx, wsg).GetAsMatrix4()) @ self.object_pose()
 
     def clock_first_plan(self, t_start: float) -> None:
         """Stop the paper's clock (start to the first completed plan, or to the decision that
@@ -605,7 +543,7 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
         ep.data.update(plan=plan, X_WG=proposal.found.grasps.X_WG[rec.grasp_rank])
         widen = widen or region_widen
 
-        ep.execute(plan, source, points, put_back=attempt < opts.max_pick_attempts)
+        ep.execute(plan)
         previous_plan = plan
         # look again with the source bin's camera (the arm is over the target bin now): an
         # object still seen there slipped out of the gripper and is picked again
@@ -623,12 +561,19 @@ def run_episode(scenario: Scenario, proposer=None, *, tools: EpisodeTools | None
     return ep.finish("", t_episode)
 
 
-def turned_picks(lift_turns_deg: list) -> int:
-    """How many of a record's picks the camera saw turn more than
-    :data:`~fvitgrasp.sim.holding.TURNED_DEG` in the pads at the lift."""
-    from fvitgrasp.sim.holding import TURNED_DEG
+#: a pick whose object turned more than this (degrees) in the pads at the lift counts as turned
+TURNED_DEG = 20.0
 
+
+def turned_picks(lift_turns_deg: list) -> int:
+    """How many of a record's picks turned more than :data:`TURNED_DEG` in the pads."""
     return sum(1 for a in lift_turns_deg if a is not None and a > TURNED_DEG)
+
+
+def rotation_angle_deg(X_A: np.ndarray, X_B: np.ndarray) -> float:
+    """The angle (degrees) of the rotation that takes pose ``X_A``'s orientation to ``X_B``'s."""
+    R = np.asarray(X_A)[:3, :3].T @ np.asarray(X_B)[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def repeats_a_failure(X_WG: np.ndarray, failed: list, distance: float = 0.02, angle_deg: float = 30.0) -> bool:
@@ -831,7 +776,6 @@ def summarize(records: list[dict]) -> dict:
     summary["n_fallbacks"] = int(sum(r.get("n_region_fallbacks", 0) for r in records))
     summary["n_tips"] = int(sum(r.get("n_tips", 0) for r in records))
     summary["n_straight_down"] = int(sum(r.get("n_straight_down", 0) for r in records))
-    summary["n_lift_releases"] = int(sum(r.get("n_lift_releases", 0) for r in records))
     summary["n_turned_picks"] = int(sum(turned_picks(r.get("lift_turns_deg") or []) for r in records))
     failures: dict = {}
     for r in records:
