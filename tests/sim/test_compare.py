@@ -35,12 +35,16 @@ def test_report_pairs_the_same_scenes_and_counts_graspable_ones():
     assert report["ratios"]["t_method_s"] == pytest.approx((0.33 + 0.53) / (0.13 + 0.18))
     table = markdown_table(report)
     assert "| success, graspable episodes | 1.000 (2/2) | 0.500 (1/2) |" in table
+    assert "| picks that turned > 20 deg in the pads at the lift (true poses) | 0 | 0 |" in table
     assert "| start to plan (s) | 0.500 | 0.267 | 2.00x |" in table
     assert "Stopping rule" in table
     # the failed graspable episode is listed with the command that rebuilds its scene; the
     # ungraspable one is not
     assert report["failed_graspable"] == [{"method": "hybrid", "object": "a", "seed": 1,
                                            "reason": "object ended in bin1"}]
+    hyb[0]["lift_turns_deg"], hyb[2]["lift_turns_deg"] = [35.0, None], [2.0, 64.0, 19.9]
+    table = markdown_table(compare_report({"geometric": geo, "hybrid": hyb}))
+    assert "| picks that turned > 20 deg in the pads at the lift (true poses) | 0 | 2 |" in table
     report["rerun"] = "--drop whole-bin"
     table = markdown_table(report)
     assert "`fvitgrasp simulate --object a --seed 1 --method hybrid --drop whole-bin`" in table
