@@ -73,7 +73,7 @@ def test_a_flat_cracker_box_ends_quickly_as_ungraspable(drake_models):
     ("006_mustard_bottle", 101, "diagonal squeeze"),
     # a gelatin box leaning on a wall: the only feasible grasps pinched its top edge with the
     # fingertips and slipped off three times ("object ended in bin1"). Now the pick holds,
-    # though the box swings ~69 degrees in the pads to hang at the lift (the camera sees it)
+    # though the box swings ~69 degrees in the pads to hang at the lift (lift_turns_deg)
     ("009_gelatin_box", 100, "pinch on the top edge"),
     # a standing mustard bottle taken from above at 30 degrees: the plan bent joint 6 to 2.0
     # rad, the station's plant pressed link 7 into link 5 (up to 470 N) from the pre-grasp on,

@@ -367,11 +367,9 @@ def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_i
     plan = planner.plan_pick_and_place(X, home, 0.0, names[0], names[1], 0.459, centre, turn=True)
     assert plan.success, plan.reason
 
-    def turned_deg(q, X_target):
-        R = planner.X_WG(q)[:3, :3].T @ X_target[:3, :3]
-        return np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    from fvitgrasp.sim.episode import rotation_angle_deg
 
-    turned = {name: turned_deg(q, plan.poses[name]) for name, q in plan.keyframes.items()}
+    turned = {name: rotation_angle_deg(planner.X_WG(q), plan.poses[name]) for name, q in plan.keyframes.items()}
     for name, q in plan.keyframes.items():
         width = 0.0 if name in ("lift", "preplace", "place") else None
         assert planner.self_distance(q, width) >= SELF_CLEARANCE - 1e-4, name

@@ -492,11 +492,12 @@ def generate_dataset(out_dir: str | Path, n_scenes: int, config: SyntheticConfig
     old = manifest.get("config")
     if old is not None:
         old = {**RECORD_DEFAULTS_BEFORE, **old}
-    if old is not None and old != cfg_record:
-        changed = sorted(k for k in set(old) | set(cfg_record) if old.get(k) != cfg_record.get(k))
-        raise ValueError(f"{manifest_path}: written with other settings ({', '.join(changed)}: "
-                         f"{ {k: old.get(k) for k in changed} } there, now "
-                         f"{ {k: cfg_record.get(k) for k in changed} }); use another folder or the same settings")
+        if old != cfg_record:
+            changed = sorted(k for k in set(old) | set(cfg_record) if old.get(k) != cfg_record.get(k))
+            raise ValueError(f"{manifest_path}: written with other settings ({', '.join(changed)}: "
+                             f"{ {k: old.get(k) for k in changed} } there, now "
+                             f"{ {k: cfg_record.get(k) for k in changed} }); use another folder or the same "
+                             "settings")
     manifest["config"] = cfg_record
     manifest["shard"] = [shard_i, shard_k]
     scenes: dict = manifest.setdefault("scenes", {})
