@@ -378,6 +378,39 @@ def test_a_tilted_grasp_is_carried_turned_rather_than_with_the_wrist_bent_into_i
     assert turned["lift"] > 2.5  # it did turn
 
 
+def test_a_set_down_out_of_reach_is_refused_before_the_lift_is_solved(drake_models):
+    """A sugar box leaning on the far wall (drop seed 7906) taken from above at 53 degrees:
+    the grasp is reachable, its set-down in the middle of the other bin is not, for either
+    symmetric version. The place's configuration depends on the grasp's alone, so it is
+    solved right after it: the candidate is refused without solving the lift and the
+    pre-place (10 IK solves instead of 14)."""
+    from fvitgrasp.sim.planner import MotionPlanner
+    from fvitgrasp.sim.scenario import Scenario
+
+    scenario = Scenario("004_sugar_box", 7906)
+    planner = MotionPlanner(scenario)
+    X = np.array([[-0.596833, 0.80233, -0.007544, 0.626627],
+                  [0.004502, -0.006053, -0.999972, -0.041732],
+                  [-0.802353, -0.59685, 0.0, 0.164751],
+                  [0.0, 0.0, 0.0, 1.0]])
+    u, _, vt = np.linalg.svd(X[:3, :3])
+    X[:3, :3] = u @ vt
+    centre = np.array([0.71298, -0.03885, 0.06235])
+    names = [b.name for b in scenario.bins]
+    solved = []
+    configuration = planner._configuration
+
+    def record(name, *args):
+        solved.append(name)
+        return configuration(name, *args)
+
+    planner._configuration = record
+    plan = planner.plan_pick_and_place(X, np.array(scenario.iiwa_home), 0.2, names[0], names[1], 0.4348, centre)
+    assert not plan.success and plan.reason == "inverse kinematics found no place configuration"
+    assert solved == ["pregrasp", "grasp", "place"] * 2  # both versions, neither lift nor pre-place
+    assert plan.n_ik_solves <= 10
+
+
 def test_the_object_is_carried_slower_than_the_empty_arm_moves(drake_models):
     """A swing across at half the joint speed limits turned a mustard bottle held 2 cm off its
     middle out of the pads (drop seed 5100, both methods). The segments that move the object

@@ -464,6 +464,31 @@ class MotionPlanner:
         w = np.full((1, 2), self.open_width)
         return PiecewisePolynomial.FirstOrderHold(np.array([t_start, max(t_end, t_start + 1e-3)]), w)
 
+    def _configuration(self, name: str, X_WG: np.ndarray, seed: np.ndarray, min_dist: float, width: float,
+                       turn: bool) -> tuple[np.ndarray | None, Plan | None]:
+        """Keyframe ``name``'s configuration for the pose ``X_WG`` (IK from ``seed``), clear of the
+        bins by ``ARM_CLEARANCE`` and of the arm itself (with ``turn``, a keyframe of
+        ``TURNABLE`` may turn to keep the links apart): ``(q, None)``, or ``(None, the failed
+        plan saying why)``."""
+        q = self.solve_ik(X_WG, seed, min_distance=min_dist,
+                          width=self.open_width if name in ("grasp", "place") else width)
+        if q is None:
+            return None, Plan(False, f"inverse kinematics found no {name} configuration")
+        self_clear = self.self_clear(q, width)
+        if not self_clear and turn and name in TURNABLE:
+            q = self._relieve_wrist(X_WG, seed, q, min_dist, width)
+            if q is None:
+                return None, Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
+                                         f"other at the {name} configuration, also turned by {CARRY_TILT_DEG:g} deg")
+            self_clear = True  # _relieve_wrist answers only a clear configuration
+        if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
+            return None, Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} "
+                                     f"configuration")
+        if not self_clear:
+            return None, Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
+                                     f"other at the {name} configuration", bent_at=name if name in TURNABLE else "")
+        return q, None
+
     @staticmethod
     def _base_yaw(X_map: np.ndarray) -> float | None:
         """The angle of ``X_map`` when it is a rotation about the world z axis through the
@@ -491,31 +516,35 @@ class MotionPlanner:
         keyframes = {}
         q_prev = np.asarray(q_start, dtype=float)
         mirror = {"preplace": "lift", "place": "grasp", "retreat": "pregrasp"}
+        early = {}  # keyframe name -> its configuration, solved ahead of its turn
         for name, min_dist, width, path_margin in spec:
             seed = q_prev
             if base_yaw is not None and name in mirror:
                 seed = keyframes[mirror[name]].copy()
                 seed[0] = np.clip(seed[0] + base_yaw, self.q_lower[0], self.q_upper[0])
-            q = self.solve_ik(poses[name], seed, min_distance=min_dist,
-                              width=self.open_width if name in ("grasp", "place") else width)
-            if q is None:
-                return Plan(False, f"inverse kinematics found no {name} configuration")
-            self_clear = self.self_clear(q, width)
-            if not self_clear and turn and name in TURNABLE:
-                q = self._relieve_wrist(poses[name], seed, q, min_dist, width)
-                if q is None:
-                    return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
-                                       f"other at the {name} configuration, also turned by {CARRY_TILT_DEG:g} deg")
-                self_clear = True  # _relieve_wrist answers only a clear configuration
-            if self.arm_distance(q, width, max_distance=ARM_CLEARANCE + 0.01) < ARM_CLEARANCE:
-                return Plan(False, f"the arm comes within {ARM_CLEARANCE * 1e3:g} mm of a bin at the {name} configuration")
-            if not self_clear:
-                return Plan(False, f"the arm's own links come within {SELF_CLEARANCE * 1e3:g} mm of each "
-                                   f"other at the {name} configuration", bent_at=name if name in TURNABLE else "")
+            if name in early:
+                q = early.pop(name)
+            else:
+                q, failed = self._configuration(name, poses[name], seed, min_dist, width, turn)
+                if failed is not None:
+                    return failed
             if not self.segment_clear(q_prev, q, path_margin, width):
                 return Plan(False, f"the joint-space path to {name} collides with the bins or the arm itself")
             keyframes[name] = q
             q_prev = q
+            if name == "grasp" and base_yaw is not None:
+                # The place's configuration depends on the grasp's alone (its seed mirrors it)
+                # and no turn relieves it, so it is solved now: a set-down out of reach (a
+                # grasp tilted by 50 degrees over the far side of the bin) is refused after one
+                # more solve instead of after the lift's and the pre-place's too. The plans
+                # are the same; only such refusals are cheaper.
+                seed = q.copy()
+                seed[0] = np.clip(seed[0] + base_yaw, self.q_lower[0], self.q_upper[0])
+                _, place_dist, place_width, _ = spec[KEYFRAMES.index("place")]
+                early["place"], failed = self._configuration("place", poses["place"], seed, place_dist,
+                                                             place_width, turn)
+                if failed is not None:
+                    return failed
 
         # timing: stop at every keyframe; hold while the gripper closes / opens
         times = [t_start]
