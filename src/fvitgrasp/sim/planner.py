@@ -489,6 +489,13 @@ class MotionPlanner:
                                      f"other at the {name} configuration", bent_at=name if name in TURNABLE else "")
         return q, None
 
+    def _turned_by_base(self, q: np.ndarray, base_yaw: float) -> np.ndarray:
+        """``q`` with joint 1 turned by ``base_yaw`` (within its limits): a place-side keyframe's
+        seed from its pick-side twin's configuration."""
+        seed = np.array(q, dtype=float)
+        seed[0] = np.clip(seed[0] + base_yaw, self.q_lower[0], self.q_upper[0])
+        return seed
+
     @staticmethod
     def _base_yaw(X_map: np.ndarray) -> float | None:
         """The angle of ``X_map`` when it is a rotation about the world z axis through the
@@ -520,8 +527,7 @@ class MotionPlanner:
         for name, min_dist, width, path_margin in spec:
             seed = q_prev
             if base_yaw is not None and name in mirror:
-                seed = keyframes[mirror[name]].copy()
-                seed[0] = np.clip(seed[0] + base_yaw, self.q_lower[0], self.q_upper[0])
+                seed = self._turned_by_base(keyframes[mirror[name]], base_yaw)
             if name in early:
                 q = early.pop(name)
             else:
@@ -538,11 +544,9 @@ class MotionPlanner:
                 # grasp tilted by 50 degrees over the far side of the bin) is refused after one
                 # more solve instead of after the lift's and the pre-place's too. The plans
                 # are the same; only such refusals are cheaper.
-                seed = q.copy()
-                seed[0] = np.clip(seed[0] + base_yaw, self.q_lower[0], self.q_upper[0])
                 _, place_dist, place_width, _ = spec[KEYFRAMES.index("place")]
-                early["place"], failed = self._configuration("place", poses["place"], seed, place_dist,
-                                                             place_width, turn)
+                early["place"], failed = self._configuration("place", poses["place"], self._turned_by_base(q, base_yaw),
+                                                             place_dist, place_width, turn)
                 if failed is not None:
                     return failed
 
