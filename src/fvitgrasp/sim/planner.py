@@ -525,12 +525,12 @@ class MotionPlanner:
         mirror = {"preplace": "lift", "place": "grasp", "retreat": "pregrasp"}
         early = {}  # keyframe name -> its configuration, solved ahead of its turn
         for name, min_dist, width, path_margin in spec:
-            seed = q_prev
-            if base_yaw is not None and name in mirror:
-                seed = self._turned_by_base(keyframes[mirror[name]], base_yaw)
             if name in early:
                 q = early.pop(name)
             else:
+                seed = q_prev
+                if base_yaw is not None and name in mirror:
+                    seed = self._turned_by_base(keyframes[mirror[name]], base_yaw)
                 q, failed = self._configuration(name, poses[name], seed, min_dist, width, turn)
                 if failed is not None:
                     return failed
