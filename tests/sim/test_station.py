@@ -383,12 +383,15 @@ def test_a_set_down_out_of_reach_is_refused_before_the_lift_is_solved(drake_mode
     the grasp is reachable, its set-down in the middle of the other bin is not, for either
     symmetric version. The place's configuration depends on the grasp's alone, so it is
     solved right after it: the candidate is refused without solving the lift and the
-    pre-place (10 IK solves instead of 14)."""
+    pre-place (10 IK solves instead of 14). The shoulder-wrist reach test (sim.reach) refuses
+    the same set-down before any solve: its wrist would sit nearer the shoulder than the
+    elbow bends."""
     from fvitgrasp.sim.planner import MotionPlanner
     from fvitgrasp.sim.scenario import Scenario
 
     scenario = Scenario("004_sugar_box", 7906)
     planner = MotionPlanner(scenario)
+    reach, planner.reach = planner.reach, None  # first the IK alone
     X = np.array([[-0.596833, 0.80233, -0.007544, 0.626627],
                   [0.004502, -0.006053, -0.999972, -0.041732],
                   [-0.802353, -0.59685, 0.0, 0.164751],
@@ -409,6 +412,11 @@ def test_a_set_down_out_of_reach_is_refused_before_the_lift_is_solved(drake_mode
     assert not plan.success and plan.reason == "inverse kinematics found no place configuration"
     assert solved == ["pregrasp", "grasp", "place"] * 2  # both versions, neither lift nor pre-place
     assert plan.n_ik_solves <= 10
+    planner.reach = reach
+    solved.clear()
+    plan = planner.plan_pick_and_place(X, np.array(scenario.iiwa_home), 0.2, names[0], names[1], 0.4348, centre)
+    assert not plan.success and plan.reason.startswith("the place pose is out of the arm's reach: its wrist")
+    assert solved == [] and plan.n_ik_solves == 0
 
 
 def test_the_object_is_carried_slower_than_the_empty_arm_moves(drake_models):

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fvitgrasp.sim.reach import ShoulderWristReach
 from fvitgrasp.sim.scenario import Scenario
 
 KEYFRAMES = ("pregrasp", "grasp", "lift", "preplace", "place", "retreat")
@@ -65,6 +66,9 @@ CARRIED = ("lift", "preplace", "place")  # the segments that end there move the 
 # for up to 0.2 s (0.11 s on average: 8 such failures were most of a hybrid pick's 1.1 s of
 # planning beside a wall, drop seed 5107); at 100 a failure takes about 16 ms
 IK_MAJOR_ITERATIONS = 100
+# a keyframe's IK: G within this box (m, on each axis) of its position and this angle (rad) of its orientation
+POS_TOL = 0.002
+THETA_TOL = np.deg2rad(2.0)
 # m the robot keeps from the bins along a move through given poses (:meth:`MotionPlanner.plan_through`,
 # e.g. a tip: the closed fingertips sweep low, near the floor and a wall)
 PATH_MIN_DISTANCE = 0.003
@@ -148,6 +152,7 @@ class MotionPlanner:
         self.v_max = plant.GetVelocityUpperLimits()[self.iiwa_v_index]
         self.open_width = scenario.gripper.open_width
         self.n_ik = 0
+        self.reach = ShoulderWristReach.from_planner(self)  # None: not an S-R-S arm, no test
         # The robot alone, unfiltered but for Drake's default (bodies joined by a joint or a
         # weld): its own links' distances, as the station's plant sees them. Same positions
         # (iiwa 7 + WSG 2) in the same order as ``plant``'s.
@@ -231,8 +236,8 @@ class MotionPlanner:
         return True
 
     # ------------------------------------------------------------------ IK
-    def solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, *, pos_tol: float = 0.002,
-                 theta_tol: float = np.deg2rad(2.0), min_distance: float | None = 0.01,
+    def solve_ik(self, X_WG_target: np.ndarray, q_seed: np.ndarray, *, pos_tol: float = POS_TOL,
+                 theta_tol: float = THETA_TOL, min_distance: float | None = 0.01,
                  width: float | None = None) -> np.ndarray | None:
         """iiwa angles putting G at ``X_WG_target`` (within the tolerances) near ``q_seed``
         and at least ``min_distance`` from the bins, or ``None`` when the solver finds none.
@@ -249,7 +254,8 @@ class MotionPlanner:
         (Drake's smooth over-max of the pairs' penalties is conservative and can refuse such an
         answer when several pairs are near the bound). When the unconstrained solve finds
         nothing, the constrained one (whose feasible set is a subset) is not tried: an
-        unreachable candidate costs one cheap solve.
+        unreachable candidate costs one cheap solve, and one whose wrist the elbow cannot
+        bring to the pose (:meth:`out_of_reach`) costs none.
 
         The robot's own links are not kept apart here: the wrist's bend that brings links 5
         and 7 together follows from the target pose (random restarts found no other answer
@@ -257,6 +263,8 @@ class MotionPlanner:
         (``plan_pick_and_place(turn=True)``), lets the keyframes away from the object turn
         (:meth:`_relieve_wrist`)."""
         width = self.open_width if width is None else width
+        if self.out_of_reach(X_WG_target, pos_tol, theta_tol):
+            return None
         q = self._solve_ik(X_WG_target, q_seed, q_seed, pos_tol, theta_tol, None, width)
         if q is None or min_distance is None:
             return q
@@ -270,12 +278,18 @@ class MotionPlanner:
             return q
         return constrained
 
+    def out_of_reach(self, X_WG: np.ndarray, pos_tol: float = POS_TOL, theta_tol: float = THETA_TOL) -> str:
+        """Why no configuration can put G at ``X_WG`` within the tolerances, found without an
+        IK solve (:class:`~fvitgrasp.sim.reach.ShoulderWristReach`); "" when that test
+        cannot tell (the pose may still have no configuration)."""
+        return "" if self.reach is None else self.reach.refusal(X_WG, pos_tol, theta_tol)
+
     def _relieve_wrist(self, X_WG_target: np.ndarray, q_seed: np.ndarray, q: np.ndarray,
                        min_distance: float | None, width: float) -> np.ndarray | None:
         """A keyframe away from the object whose answer ``q`` brings the robot's own links closer than
         ``SELF_CLEARANCE``, solved again with that bound (on the robot-only plant) and the
         gripper free to turn up to ``CARRY_TILT_DEG`` from ``X_WG_target``; None if none."""
-        q2 = self._solve_ik(X_WG_target, q_seed, q, 0.002, np.deg2rad(CARRY_TILT_DEG), min_distance, width,
+        q2 = self._solve_ik(X_WG_target, q_seed, q, POS_TOL, np.deg2rad(CARRY_TILT_DEG), min_distance, width,
                             self_clearance=True)
         return q2 if q2 is not None and self.self_clear(q2, width) else None
 
@@ -520,6 +534,11 @@ class MotionPlanner:
             ("place", GRASP_MIN_DISTANCE, closed, 0.0),
             ("retreat", 0.005, self.open_width, 0.0),
         ]
+        for name, *_ in spec:
+            # a keyframe no configuration reaches fails the plan whatever is solved before it
+            why = self.out_of_reach(poses[name])
+            if why:
+                return Plan(False, f"the {name} pose is out of the arm's reach: {why}")
         keyframes = {}
         q_prev = np.asarray(q_start, dtype=float)
         mirror = {"preplace": "lift", "place": "grasp", "retreat": "pregrasp"}
