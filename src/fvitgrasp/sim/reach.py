@@ -85,7 +85,8 @@ class ShoulderWristReach:
         p_W_shoulder, p_G_wrist = points[0][:3], points[1][3:]
 
         def dist(q: np.ndarray) -> float:
-            return float(np.linalg.norm(planner.X_WG(q)[:3, :3] @ p_G_wrist + planner.X_WG(q)[:3, 3] - p_W_shoulder))
+            X_WG = planner.X_WG(q)
+            return float(np.linalg.norm(X_WG[:3, :3] @ p_G_wrist + X_WG[:3, 3] - p_W_shoulder))
 
         # the distance must depend on the elbow alone
         for q in qs[:6]:
