@@ -23,7 +23,10 @@ the grasp keyframe, closing to zero width over ``close_time`` (the fingers meet 
 slowly), then on to ``grip_command`` (below zero: the squeeze saturates at the force limit)
 over ``squeeze_time``, held while carrying, open again at the place keyframe.
 
-Every failure returns a :class:`Plan` with ``success=False`` and a ``reason``; nothing raises.
+A keyframe pose that no configuration reaches (its wrist nearer the shoulder than the elbow
+folds, or further than the straight arm: :mod:`fvitgrasp.sim.reach`) fails the plan before
+any IK is solved. Every failure returns a :class:`Plan` with ``success=False`` and a
+``reason``; nothing raises.
 """
 
 from __future__ import annotations
