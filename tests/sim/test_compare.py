@@ -37,6 +37,8 @@ def test_report_pairs_the_same_scenes_and_counts_graspable_ones():
     assert "| success, graspable episodes | 1.000 (2/2) | 0.500 (1/2) |" in table
     assert "| picks that turned > 20 deg in the pads at the lift (true poses) | 0 | 0 |" in table
     assert "| start to plan (s) | 0.500 | 0.267 | 2.00x |" in table
+    # the "under 1 s" is per episode: the longest, the hybrid's detector counted in
+    assert "| detector + grasp search + planning, the longest episode (s) | 0.550 | 0.270 |  |" in table
     assert "Stopping rule" in table
     # the failed graspable episode is listed with the command that rebuilds its scene; the
     # ungraspable one is not

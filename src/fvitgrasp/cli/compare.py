@@ -198,9 +198,9 @@ def rerun_command(failure: dict, flags: str) -> str:
             f"--method {failure['method']} {flags}".strip())
 
 
-def _cell(summary: dict, key: str, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
+def _cell(summary: dict, key: str, scale: float = 1.0, fmt: str = "{:.3f}", stat: str = "mean") -> str:
     t = summary.get("times", {}).get(key) or summary.get("counts", {}).get(key)
-    return fmt.format(t["mean"] * scale) if t else "-"
+    return fmt.format(t[stat] * scale) if t else "-"
 
 
 def markdown_table(report: dict) -> str:
@@ -226,6 +226,9 @@ def markdown_table(report: dict) -> str:
         ("detector inference (s)", _cell(g, "t_detector_s"), _cell(h, "t_detector_s"), ""),
         ("grasp search (s)", _cell(g, "t_grasp_search_s"), _cell(h, "t_grasp_search_s"), ratio("t_grasp_search_s")),
         ("motion planning (s)", _cell(g, "t_planning_s"), _cell(h, "t_planning_s"), ratio("t_planning_s")),
+        ("detector + grasp search + planning, the longest episode (s)",
+         _cell(g, "t_grasp_search_plus_planning_s", stat="max"), _cell(h, "t_grasp_search_plus_planning_s", stat="max"),
+         ""),
         ("cold first render, apart (s)", _cell(g, "t_first_render_s"), _cell(h, "t_first_render_s"), ""),
         ("station warm-up, apart (s)", _cell(g, "t_station_warmup_s"), _cell(h, "t_station_warmup_s"), ""),
         ("depth pixels lifted", _cell(g, "n_points_processed", fmt="{:.0f}"),
