@@ -209,8 +209,8 @@ def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models,
 def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models, monkeypatch):
     """A mustard bottle standing 6 cm past bin1's centre: the search's 8 best candidates all
     approach tilted by 30 or 60 degrees, and the arm reaches none of their pre-grasps
-    ("no feasible motion plan ... inverse kinematics found no pregrasp configuration", for
-    both methods). When nothing plans, the whole bin is searched again for straight-down
+    ("no feasible motion plan ... the pregrasp pose is out of the arm's reach": the wrist
+    beyond the straight arm, refused before any IK solve; for both methods). When nothing plans, the whole bin is searched again for straight-down
     approaches only, and one of those plans. (With the lever arm about the footprint's
     middle one of the first 8 plans already: the scene is reproduced with the mean.)"""
     import dataclasses
@@ -224,7 +224,7 @@ def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models, mo
     scenario = dataclasses.replace(scenario, drop=dataclasses.replace(scenario.drop, distribution="whole-bin"))
     tools = EpisodeTools(scenario)
     before = run_episode(scenario, tools=tools, options=EpisodeOptions(straight_down_retry=False))
-    assert not before.success and "pregrasp configuration" in before.reason
+    assert not before.success and "the pregrasp pose is out of the arm's reach" in before.reason
     assert before.object_extents["height_m"] > 0.18 and before.n_straight_down == 0  # standing, as dropped
     rec = run_episode(scenario, tools=tools)
     assert rec.success and rec.n_attempts == 1, rec.reason
