@@ -210,8 +210,9 @@ def test_a_bottle_out_of_reach_at_a_tilt_is_taken_straight_down(drake_models, mo
     """A mustard bottle standing 6 cm past bin1's centre: the search's 8 best candidates all
     approach tilted by 30 or 60 degrees, and the arm reaches none of their pre-grasps
     ("no feasible motion plan ... the pregrasp pose is out of the arm's reach": the wrist
-    beyond the straight arm, refused before any IK solve; for both methods). When nothing plans, the whole bin is searched again for straight-down
-    approaches only, and one of those plans. (With the lever arm about the footprint's
+    beyond the straight arm, refused before any IK solve; for both methods). When nothing
+    plans, the whole bin is searched again for straight-down approaches only, and one of
+    those plans. (With the lever arm about the footprint's
     middle one of the first 8 plans already: the scene is reproduced with the mean.)"""
     import dataclasses
 

@@ -41,6 +41,8 @@ def test_no_configuration_within_the_joint_limits_is_refused(planner):
 def test_a_pose_whose_wrist_the_elbow_cannot_place_is_refused_and_has_no_ik_solution(planner, beyond):
     """2 cm nearer the shoulder than the elbow's limit allows (or beyond the straight arm):
     refused without a solve, and SNOPT from several seeds finds nothing either."""
+    from fvitgrasp.sim.planner import POS_TOL, THETA_TOL
+
     reach = planner.reach
     q = np.array([0.2, 0.6, 0.0, planner.q_upper[3] if beyond < 0 else 0.0, 0.0, 0.5, 0.0])
     X = planner.X_WG(q)
@@ -52,9 +54,9 @@ def test_a_pose_whose_wrist_the_elbow_cannot_place_is_refused_and_has_no_ik_solu
     assert planner.solve_ik(X, q) is None and planner.n_ik == n0  # no solve spent
     home = np.zeros(7)
     for seed in (q, home, np.clip(q + 0.3, planner.q_lower, planner.q_upper)):
-        assert planner._solve_ik(X, seed, seed, 0.002, np.deg2rad(2.0), None, planner.open_width) is None
+        assert planner._solve_ik(X, seed, seed, POS_TOL, THETA_TOL, None, planner.open_width) is None
     # half the IK's tolerance short of the range's end (a pose the tolerances may reach) is not refused
-    X[:3, 3] -= (beyond - np.sign(beyond) * 0.5 * reach.margin(0.002, np.deg2rad(2.0))) * away
+    X[:3, 3] -= (beyond - np.sign(beyond) * 0.5 * reach.margin(POS_TOL, THETA_TOL)) * away
     assert planner.out_of_reach(X) == ""
 
 
