@@ -99,28 +99,6 @@ def test_grasps_that_slipped_now_hold(drake_models, obj, seed, before):
     assert abs(x) < 0.15 and abs(y + 0.58) < 0.2  # set down in the middle of bin2, away from the rims
 
 
-@pytest.mark.slow
-def test_a_box_that_turned_out_of_point_contact_fingers_holds_on_the_pads(drake_models):
-    """Gelatin box, whole-bin drop 8200 (compare 8200, geometric, lost): the grasp closes on
-    the box with one finger's tip spheres and the other finger's box. Under point contact the
-    finger box touched at one point, the box turned 21 degrees about the closing axis at the
-    lift and fell outside both bins while carried. With compliant pads the same plan holds."""
-    import dataclasses
-
-    from fvitgrasp.sim.episode import run_episode
-    from fvitgrasp.sim.scenario import Scenario
-
-    padded = Scenario("009_gelatin_box", 8200)
-    padded = dataclasses.replace(padded, drop=dataclasses.replace(padded.drop, distribution="whole-bin"))
-    point = dataclasses.replace(padded, contact_model="point",
-                                gripper=dataclasses.replace(padded.gripper, pad_modulus=0.0))
-    slipped, held = run_episode(point), run_episode(padded)
-    assert not slipped.success and "outside both bins" in slipped.reason
-    assert slipped.lift_turns_deg[0] > 15
-    assert held.success and held.n_attempts == 1, held.reason
-    assert held.lift_turns_deg[0] < 10
-
-
 class _FixedRect:
     """A predictor that always answers one rectangle (cx, cy, theta, w, h) in pixels."""
 

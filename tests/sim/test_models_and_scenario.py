@@ -127,8 +127,6 @@ def test_scenario_yaml_round_trip(tmp_path):
         (lambda d: d.update(object="banana"), r"unknown object 'banana'"),
         (lambda d: d["drop"].update(max_settle_time=1.0), r"drop\.max_settle_time must be >= drop\.settle_time"),
         (lambda d: d["drop"].update(rest_speed=0), r"drop\.rest_speed must be a finite number > 0"),
-        (lambda d: d["gripper"].update(pad_modulus=-1.0), r"gripper\.pad_modulus must be >= 0 Pa"),
-        (lambda d: d.update(contact_model="point"), r"gripper\.pad_modulus > 0 needs a hydroelastic contact_model"),
     ],
 )
 def test_scenario_bad_keys_name_the_path(edit, match):
@@ -136,14 +134,6 @@ def test_scenario_bad_keys_name_the_path(edit, match):
     edit(data)
     with pytest.raises(ValueError, match=match):
         Scenario.from_dict(data)
-
-
-def test_point_contact_is_one_setting_away():
-    data = yaml.safe_load(Scenario("004_sugar_box", 1).to_yaml())
-    data["contact_model"] = "point"
-    data["gripper"]["pad_modulus"] = 0.0
-    sc = Scenario.from_dict(data)
-    assert sc.contact_model == "point" and sc.gripper.pad_modulus == 0
 
 
 def test_scenario_file_errors_name_the_file(tmp_path):

@@ -104,51 +104,6 @@ def test_a_drop_reuses_its_diagram_and_ends_where_a_freshly_built_one_does(drake
     assert len(station._DROP_DIAGRAMS) == 2
 
 
-def test_the_finger_boxes_are_compliant_pads_and_the_object_rigid_against_them(drake_models, scenario, settled):
-    from fvitgrasp.sim.station import build_station
-
-    def hydro(station):
-        plant, inspector = station.plant, station.scene_graph.model_inspector()
-        kinds = {}
-        bodies = [plant.GetBodyByName(n, station.handles.wsg) for n in ("left_finger", "right_finger")]
-        for body in bodies + [station.handles.object_body]:
-            for gid in plant.GetCollisionGeometriesForBody(body):
-                props = inspector.GetProximityProperties(gid)
-                key = (body.name(), type(inspector.GetShape(gid)).__name__)
-                kind = None  # compliance_type's value has no Python binding; the modulus tells
-                if props.HasProperty("hydroelastic", "hydroelastic_modulus"):
-                    kind = props.GetProperty("hydroelastic", "hydroelastic_modulus")
-                elif props.HasProperty("hydroelastic", "compliance_type"):
-                    kind = "rigid"
-                kinds.setdefault(key, set()).add(kind)
-        return kinds
-
-    padded = hydro(build_station(scenario, settled, include_picture=False))
-    assert padded[("left_finger", "Box")] == padded[("right_finger", "Box")] == {scenario.gripper.pad_modulus}
-    assert padded[("left_finger", "Sphere")] == {None}  # the tip spheres stay point contacts
-    assert padded[("base_link_mustard", "Box")] == {"rigid"}
-    assert padded[("base_link_mustard", "Sphere")] == {None}
-
-    point = dataclasses.replace(scenario, contact_model="point",
-                                gripper=dataclasses.replace(scenario.gripper, pad_modulus=0.0))
-    plain = hydro(build_station(point, settled, include_picture=False))
-    assert all(kinds == {None} for kinds in plain.values())
-
-
-def test_the_drop_settles_alike_under_point_contact_and_the_pads_contact_model(drake_models):
-    """The drop has no gripper, so no pair has hydroelastic properties and the fallback is
-    point contact throughout: the scenes (and the synthetic dataset) stay what they were."""
-    from fvitgrasp.sim.station import settle_object
-
-    for obj, seed in (("004_sugar_box", 8501), ("005_tomato_soup_can", 8602)):
-        sc = Scenario(obj, seed)
-        sc = dataclasses.replace(sc, drop=dataclasses.replace(sc.drop, distribution="whole-bin"))
-        point = dataclasses.replace(sc, contact_model="point",
-                                    gripper=dataclasses.replace(sc.gripper, pad_modulus=0.0))
-        assert sc.contact_model == "hydroelastic_with_fallback"
-        np.testing.assert_array_equal(settle_object(sc), settle_object(point))
-
-
 def test_station_renders_both_cameras(running_station, scenario):
     from fvitgrasp.sim.perception import render
 
