@@ -196,21 +196,13 @@ class GripperSettings:
     ``SchunkWsgPositionController`` squeezes with ``kp_command x (commanded - actual width)``
     (kp_command = 200 N/m), saturated at ``force_limit``; commanding width 0 would squeeze a
     4 cm object with only 8 N. Commanding -0.4 m makes the squeeze saturate at the force
-    limit for any object, as the real WSG's force-controlled grasp command does.
-
-    ``pad_modulus`` (Pa) makes each finger's contact box a compliant hydroelastic pad
-    against the object (:func:`fvitgrasp.sim.station.add_compliant_pads`): pressed on a face,
-    it touches over an area, whose friction resists a turn of the held object about the
-    closing axis. 0 keeps the model's point contacts, where a finger box meets a box at one
-    point and nothing but the four 1 mm tip spheres resists that turn. It needs a
-    hydroelastic ``contact_model``."""
+    limit for any object, as the real WSG's force-controlled grasp command does."""
 
     name: str = "wsg_50"
     open_width: float = 0.11
     force_limit: float = 40.0
     pregrasp_distance: float = 0.10
     grip_command: float = -0.4
-    pad_modulus: float = 1e7
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.open_width) and 0 < self.open_width <= 0.11):
@@ -222,9 +214,6 @@ class GripperSettings:
             raise ScenarioError(f"gripper.pregrasp_distance must be >= 0 m, found {self.pregrasp_distance}")
         if not np.isfinite(self.grip_command):
             raise ScenarioError(f"gripper.grip_command must be a finite width (m), found {self.grip_command}")
-        if not (np.isfinite(self.pad_modulus) and self.pad_modulus >= 0):
-            raise ScenarioError(f"gripper.pad_modulus must be >= 0 Pa (0: point-contact fingers), "
-                                f"found {self.pad_modulus}")
 
 
 @dataclass
@@ -261,9 +250,7 @@ class Scenario:
     object: str
     seed: int
     time_step: float = 0.001
-    # pairs without hydroelastic properties (all but the gripper's pads against the object)
-    # keep point contact; the drop, which has no gripper, settles exactly as with "point"
-    contact_model: str = "hydroelastic_with_fallback"
+    contact_model: str = "point"
     discrete_contact_approximation: str = "sap"
     iiwa_home: list[float] = field(default_factory=lambda: [0.0, -0.3, 0.0, -1.9, 0.0, 1.2, 0.0])
     bins: list[BinSpec] = field(default_factory=lambda: [
@@ -286,9 +273,6 @@ class Scenario:
             raise ScenarioError(f"time_step must be in (0, 0.01] s, found {self.time_step}")
         if self.contact_model not in CONTACT_MODELS:
             raise ScenarioError(f"contact_model must be one of {CONTACT_MODELS}, found {self.contact_model!r}")
-        if self.contact_model == "point" and self.gripper.pad_modulus > 0:
-            raise ScenarioError("gripper.pad_modulus > 0 needs a hydroelastic contact_model "
-                                "('hydroelastic_with_fallback'); with 'point' give gripper.pad_modulus 0")
         if self.discrete_contact_approximation not in CONTACT_APPROXIMATIONS:
             raise ScenarioError(f"discrete_contact_approximation must be one of {CONTACT_APPROXIMATIONS}, "
                                 f"found {self.discrete_contact_approximation!r}")

@@ -148,52 +148,6 @@ def add_ground(plant, size: float = 4.0, thickness: float = 0.1, rgba=(0.55, 0.5
     plant.RegisterVisualGeometry(world, X, shape, "ground", np.asarray(rgba, dtype=float))
 
 
-# the object's collision shapes that get rigid hydroelastic properties against the pads
-# (the YCB models' one box or cylinder; their 1e-7 m corner spheres stay point contacts)
-_RIGID_SHAPES = ("Box", "Cylinder", "Capsule", "Ellipsoid")
-PAD_RESOLUTION = 0.005  # m, the rigid cylinder's mesh edge (a box needs none)
-
-
-def add_compliant_pads(handles: SceneHandles, modulus: float) -> int:
-    """Give each WSG finger's contact box compliant hydroelastic properties of ``modulus``
-    (Pa) and the object's box or cylinder rigid ones; return how many geometries changed.
-
-    The WSG model touches with four 1 mm spheres at each fingertip and a finger box; under
-    point contact two boxes meet at a single point, so a box held on the fingers' faces can
-    turn about the closing axis against nothing but friction at two points, and in the
-    compare runs such turns at the lift were most of the lost graspable episodes. A
-    compliant pad presses on an area instead. Every other pair (the spheres, the bins, the
-    floor) keeps point contact under ``hydroelastic_with_fallback``. Properties are replaced
-    in the scene graph's model, so call it before the diagram's context is made.
-    """
-    from pydrake.geometry import (
-        AddCompliantHydroelasticProperties,
-        AddRigidHydroelasticProperties,
-        ProximityProperties,
-        RoleAssign,
-    )
-
-    plant, scene_graph = handles.plant, handles.scene_graph
-    inspector = scene_graph.model_inspector()
-    source = plant.get_source_id()
-    changed = 0
-    for name in ("left_finger", "right_finger"):
-        for gid in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(name, handles.wsg)):
-            if type(inspector.GetShape(gid)).__name__ != "Box":
-                continue
-            props = ProximityProperties(inspector.GetProximityProperties(gid))
-            AddCompliantHydroelasticProperties(PAD_RESOLUTION, modulus, props)
-            scene_graph.AssignRole(source, gid, props, RoleAssign.kReplace)
-            changed += 1
-    for gid in plant.GetCollisionGeometriesForBody(handles.object_body):
-        if type(inspector.GetShape(gid)).__name__ in _RIGID_SHAPES:
-            props = ProximityProperties(inspector.GetProximityProperties(gid))
-            AddRigidHydroelasticProperties(PAD_RESOLUTION, props)
-            scene_graph.AssignRole(source, gid, props, RoleAssign.kReplace)
-            changed += 1
-    return changed
-
-
 def add_renderer(scene_graph, name: str = "vtk", params=None) -> str:
     """Add Drake's VTK render engine to ``scene_graph`` (once) and return its name."""
     from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams
@@ -423,8 +377,6 @@ def build_station(scenario: Scenario, X_WO: np.ndarray, *, meshcat=None,
 
     builder = DiagramBuilder()
     handles = add_scene(builder, scenario, X_WO=X_WO, with_robot=True)
-    if scenario.gripper.pad_modulus > 0:
-        add_compliant_pads(handles, scenario.gripper.pad_modulus)
     plant = handles.plant
     sensors = add_cameras(builder, handles.scene_graph, camera_specs(scenario, include_picture),
                           render_params)
