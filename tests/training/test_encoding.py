@@ -12,17 +12,20 @@ from fvitgrasp.data.augment import random_affine, warp_image
 from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.models.encoding import (
     HEAD_OUTPUT_DIMS,
+    HYPOTHESES,
+    TARGET_DIMS,
     decode_outputs,
     encode_targets,
     images_to_tensor,
     input_affine,
     output_dim,
+    split_hypotheses,
     warp_to_tensor,
 )
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-HEADS = sorted(HEAD_OUTPUT_DIMS)
+HEADS = sorted(set(HEAD_OUTPUT_DIMS) - {"rect_cossin_mh"})  # its outputs are not its targets: below
 
 
 def _random_rects(rng: np.random.Generator, n: int, size=(224, 160)) -> GraspRects:
@@ -53,6 +56,7 @@ def test_round_trip(head, size):
 
 def test_rect_encoding_values():
     rects = GraspRects([112.0, 56.0, -math.pi / 4, 44.8, 22.4])
+    assert all(TARGET_DIMS[h] == HEAD_OUTPUT_DIMS[h] for h in HEADS)
     t = encode_targets(rects, "rect", (224, 224))[0]
     np.testing.assert_allclose(t, [0.5, 0.25, -0.5, 0.2, 0.1], atol=1e-6)
     c = encode_targets(rects, "rect_cossin", (224, 224))[0]
@@ -156,3 +160,20 @@ def test_warp_to_tensor_batches_images_of_any_size():
         warp_to_tensor([a.astype(np.float32)], maps[:1], 32)
     with pytest.raises(ValueError, match="2 images but 1 maps"):
         warp_to_tensor([a, b], maps[:1], 32)
+
+
+def test_multi_hypothesis_head_decodes_its_best_scored_rectangle():
+    size = (192, 192)
+    rects = _random_rects(np.random.default_rng(2), 3 * HYPOTHESES, size)
+    hyps = encode_targets(rects, "rect_cossin_mh", size).reshape(3, HYPOTHESES, 6)
+    assert TARGET_DIMS["rect_cossin_mh"] == 6 and output_dim("rect_cossin_mh") == HYPOTHESES * 7
+    scores = np.array([[0.0, 3.0, 1.0, -1.0], [5.0, 0.0, 0.0, 0.0], [-2.0, -3.0, -1.0, -0.5]])[:, :HYPOTHESES]
+    out = np.concatenate([hyps.reshape(3, -1), scores], axis=1)
+    back = decode_outputs(out, "rect_cossin_mh", size)
+    best = np.argmax(scores, axis=1)
+    expected = GraspRects(rects.array.reshape(3, HYPOTHESES, 5)[np.arange(3), best])
+    assert back.allclose(expected, atol=1e-3)
+    got_rects, got_scores = split_hypotheses(torch.as_tensor(out))
+    assert got_rects.shape == (3, HYPOTHESES, 6) and torch.equal(got_scores, torch.as_tensor(scores))
+    with pytest.raises(ValueError, match=r"\(N, 28\)"):
+        decode_outputs(out[:, :-1], "rect_cossin_mh", size)

@@ -60,6 +60,27 @@ def test_init_of_another_head_is_refused_naming_it(cornell_sample_dir, tmp_path)
     assert not (tmp_path / "b" / "last.safetensors").exists()
 
 
+def test_a_multi_hypothesis_head_starts_from_a_one_rectangle_checkpoint_and_predicts_one(cornell_sample_dir, tmp_path):
+    from fvitgrasp.data.images import read_rgb
+    from fvitgrasp.inference import GraspDetector
+
+    first = train(_config(cornell_sample_dir, tmp_path / "a"))
+    seen = WeightsAtStart()
+    multi = train(_config(cornell_sample_dir, tmp_path / "b", head="rect_cossin_mh", init=str(first.last_path)),
+                  callbacks=[seen])
+    from safetensors.torch import load_file
+
+    saved = load_file(str(first.last_path))
+    same = [k for k in saved if k in seen.state and seen.state[k].shape == saved[k].shape]
+    assert len(same) == len(saved) - 2  # all but the last layer's weight and bias
+    for k in same:
+        torch.testing.assert_close(seen.state[k], saved[k], msg=k)
+    detector = GraspDetector.from_checkpoint(multi.last_path, refiner=None)
+    scene = CornellDataset(cornell_sample_dir)[0]
+    rect = detector.predict(read_rgb(scene.rgb_path))
+    assert rect.array.shape == (1, 5)
+
+
 def test_init_and_pretrained_together_are_refused():
     with pytest.raises(ValueError, match="not both"):
         TrainConfig(dataset="d", out="o", init="a.safetensors", pretrained="litv2_s.pth")

@@ -62,7 +62,9 @@ def register(subparsers) -> None:
                    f"registered ones (default: {defaults.model})")
     g.add_argument("--head", choices=HEAD_TYPES, default=defaults.head,
                    help="head / target encoding: rect (x, y, theta, w, h), rect_cossin "
-                   f"(cos 2theta, sin 2theta), polygon (4 corners) (default: {defaults.head})")
+                   "(cos 2theta, sin 2theta), polygon (4 corners), rect_cossin_mh (4 rect_cossin hypotheses "
+                   "and a score each, trained winner-takes-all; the best-scored is the answer) "
+                   f"(default: {defaults.head})")
     g.add_argument("--img-size", type=int, default=defaults.img_size,
                    help=f"square model input side in pixels, a multiple of 32 (default: {defaults.img_size})")
     g.add_argument("--crop-size", type=int, default=defaults.crop_size,

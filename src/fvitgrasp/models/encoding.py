@@ -23,6 +23,13 @@ Target encodings (``W, H`` = model input width and height in pixels, ``S = (W + 
     with ``GraspRects.from_corners``. The corner order follows ``GraspRects.corners()``,
     whose first edge is the closing direction; the same wrap seam as ``"rect"`` exists
     (a rectangle at ``theta -> +pi/2`` lists its corners rotated by two places).
+``"rect_cossin_mh"`` (``HYPOTHESES`` x 6 + ``HYPOTHESES`` outputs, 6 target numbers) —
+    several ``rect_cossin`` rectangles and one score per rectangle: a multi-hypothesis head.
+    A scene with several valid grasps (a box by a wall: the grasp it would have in open
+    space is not one of them) pulls one regressed rectangle to a mode the labels may not
+    hold; here each hypothesis can keep its own mode, trained winner-takes-all, and a score
+    learns which of them is a grasp of this scene. Targets are ``rect_cossin``'s; decoding
+    returns the best-scored hypothesis (:func:`split_hypotheses` gives all of them).
 
 Input geometry: a scene image of any size becomes a model input by a square centre crop of
 ``crop_size`` pixels (clipped to the image's short side) resized to ``img_size`` — the same
@@ -45,8 +52,15 @@ import torch
 from fvitgrasp.data.augment import center_crop_affine
 from fvitgrasp.geometry.rects import GraspRects
 
-HEAD_OUTPUT_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8}
+HYPOTHESES = 4
+"""Rectangles a ``rect_cossin_mh`` head predicts per image."""
+
+HEAD_OUTPUT_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8,
+                                    "rect_cossin_mh": HYPOTHESES * 7}
 """Network output size per head type."""
+
+TARGET_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8, "rect_cossin_mh": 6}
+"""Size of one encoded target rectangle per head type (:func:`encode_targets`)."""
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -63,6 +77,19 @@ def output_dim(head_type: str) -> int:
     """Number of regression outputs of a head of ``head_type``."""
     _check_head_type(head_type)
     return HEAD_OUTPUT_DIMS[head_type]
+
+
+def split_hypotheses(outputs: torch.Tensor | np.ndarray):
+    """A ``rect_cossin_mh`` head's outputs ``(N, HYPOTHESES * 7)`` as its rectangles
+    ``(N, HYPOTHESES, 6)`` (``rect_cossin`` encoded) and their scores ``(N, HYPOTHESES)``
+    (logits: the highest is the head's answer). Works on tensors and arrays alike."""
+    dim = HEAD_OUTPUT_DIMS["rect_cossin_mh"]
+    if outputs.ndim != 2 or outputs.shape[1] != dim:
+        raise ValueError(f"head_type 'rect_cossin_mh' expects outputs of shape (N, {dim}), "
+                         f"found {tuple(outputs.shape)}")
+    n = outputs.shape[0]
+    rects = outputs[:, : HYPOTHESES * 6].reshape(n, HYPOTHESES, 6)
+    return rects, outputs[:, HYPOTHESES * 6:]
 
 
 def _check_size(image_size: tuple[int, int]) -> tuple[float, float]:
@@ -87,7 +114,7 @@ def encode_targets(
         out = np.stack(
             [cx / width, cy / height, theta / (math.pi / 2), w / scale, h / scale], axis=1
         )
-    elif head_type == "rect_cossin":
+    elif head_type in ("rect_cossin", "rect_cossin_mh"):
         out = np.stack(
             [cx / width, cy / height, np.cos(2 * theta), np.sin(2 * theta), w / scale, h / scale],
             axis=1,
@@ -122,6 +149,10 @@ def decode_outputs(
         )
     if len(out) == 0:
         return GraspRects.empty()
+    if head_type == "rect_cossin_mh":
+        rects, scores = split_hypotheses(out)
+        out = rects[np.arange(len(out)), np.argmax(scores, axis=1)]
+        head_type = "rect_cossin"
     if head_type == "polygon":
         corners = out.reshape(-1, 4, 2) * np.array([width, height])
         return GraspRects.from_corners(corners)

@@ -7,7 +7,9 @@ regressed (the encoding itself lives in :mod:`fvitgrasp.models.encoding`):
 - ``"rect"``: 5 numbers ``(x, y, theta, w, h)`` of one rectangle, normalised;
 - ``"rect_cossin"``: 6 numbers ``(x, y, cos 2theta, sin 2theta, w, h)`` -- the angle as a
   point on the circle of period pi, so it has no wrap-around discontinuity;
-- ``"polygon"``: 8 numbers, the 4 corners ``(x, y)`` of the grasp polygon.
+- ``"polygon"``: 8 numbers, the 4 corners ``(x, y)`` of the grasp polygon;
+- ``"rect_cossin_mh"``: several ``rect_cossin`` rectangles and a score for each (see
+  :mod:`fvitgrasp.models.encoding`).
 """
 
 from __future__ import annotations
@@ -19,8 +21,7 @@ from torch import nn
 
 __all__ = ["HEAD_OUT_DIMS", "GraspHead", "head_out_dim"]
 
-#: head_type -> number of outputs.
-HEAD_OUT_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8}
+from fvitgrasp.models.encoding import HEAD_OUTPUT_DIMS as HEAD_OUT_DIMS  # head_type -> number of outputs
 
 
 def head_out_dim(head_type: str) -> int:
@@ -36,7 +37,8 @@ class GraspHead(nn.Module):
 
     Args:
         in_dim: size of the pooled backbone feature (768 for LITv2-S, 2048 for ResNet-50).
-        head_type: ``"rect"`` (5), ``"rect_cossin"`` (6) or ``"polygon"`` (8).
+        head_type: ``"rect"`` (5), ``"rect_cossin"`` (6), ``"polygon"`` (8) or
+            ``"rect_cossin_mh"`` (``HYPOTHESES`` x 7).
         hidden: hidden layer sizes; the paper uses ``(2048, 1024)``.
         dropout: dropout after each hidden activation (paper: 0.1).
         negative_slope: LeakyReLU slope (paper: 0.1).

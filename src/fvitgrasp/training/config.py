@@ -14,7 +14,7 @@ from typing import Any
 from fvitgrasp.data.augment import CROP_CENTRES
 
 SPLIT_MODES = ("image", "object", "all")  # "all": no test fold (the test set is another folder)
-HEAD_TYPES = ("rect", "rect_cossin", "polygon")
+HEAD_TYPES = ("rect", "rect_cossin", "polygon", "rect_cossin_mh")
 LOSSES = ("smooth_l1", "mse")
 POSITIVE_MODES = ("random", "nearest", "first")
 

@@ -22,8 +22,38 @@ from torchmetrics.aggregation import MeanMetric
 
 from fvitgrasp.geometry.metric import grasp_success, iou_matrix
 from fvitgrasp.geometry.rects import GraspRects
-from fvitgrasp.models.encoding import decode_outputs
+from fvitgrasp.models.encoding import decode_outputs, split_hypotheses
 from fvitgrasp.models.registry import create_model
+
+
+#: relaxed winner-takes-all: every hypothesis is also pulled to its nearest target with this
+#: weight, so that none is left where no data is (a "dead" hypothesis)
+RELAXED_WTA = 0.05
+#: weight of the hypotheses' score loss (binary cross-entropy) beside the regression loss
+SCORE_WEIGHT = 0.02
+
+
+def rect_metric_hits(rects: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor,
+                     angle_deg: float = 30.0, overlap: float = 0.5) -> torch.Tensor:
+    """``(B, K)`` bool: whether hypothesis ``k`` would pass the rectangle metric against one
+    of its image's valid targets, by a differentiable-free proxy on the ``rect_cossin``
+    encoding of a square input: the angle within ``angle_deg`` and the centre close enough
+    that the target shifted by the offset keeps ``overlap`` of its area (the offset taken
+    along and across the target's closing axis; IoU > 0.25 for equal rectangles needs 0.4).
+
+    ``rects`` (B, K, 6), ``targets`` (B, P, 6), ``mask`` (B, P)."""
+    theta_k = 0.5 * torch.atan2(rects[..., 3], rects[..., 2])[:, :, None]      # (B, K, 1)
+    theta_p = 0.5 * torch.atan2(targets[..., 3], targets[..., 2])[:, None, :]  # (B, 1, P)
+    diff = torch.remainder(theta_k - theta_p + math.pi / 2, math.pi) - math.pi / 2
+    d = rects[:, :, None, :2] - targets[:, None, :, :2]                           # (B, K, P, 2)
+    c, s = torch.cos(theta_p), torch.sin(theta_p)
+    along = (d[..., 0] * c + d[..., 1] * s).abs()
+    across = (-d[..., 0] * s + d[..., 1] * c).abs()
+    w_p = targets[:, None, :, 4].abs().clamp_min(1e-6)
+    h_p = targets[:, None, :, 5].abs().clamp_min(1e-6)
+    kept = (1 - along / w_p).clamp_min(0) * (1 - across / h_p).clamp_min(0)
+    hit = (diff.abs() <= math.radians(angle_deg)) & (kept >= overlap) & mask[:, None, :]
+    return hit.any(dim=2)
 
 
 def warmup_cosine(step: int, warmup_steps: int, total_steps: int) -> float:
@@ -128,13 +158,44 @@ class GraspLitModule(L.LightningModule):
         best = per.min(dim=1).values
         return best[torch.isfinite(best)].mean()
 
+    def _hypotheses_loss(self, out: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """A ``rect_cossin_mh`` head's loss: relaxed winner-takes-all regression (the
+        hypothesis nearest to any target takes the loss, every other ``RELAXED_WTA`` of its
+        own nearest) plus ``SCORE_WEIGHT`` x the binary cross-entropy of each hypothesis'
+        score against whether it would count as a grasp (:func:`rect_metric_hits`).
+        ``targets`` (B, P, 6) with ``mask`` (B, P), as for :meth:`_nearest_loss`."""
+        rects, scores = split_hypotheses(out.float())
+        B, K, D = rects.shape
+        P = targets.shape[1]
+        a = rects[:, :, None, :].expand(B, K, P, D)
+        b = targets[:, None, :, :].expand(B, K, P, D)
+        if self.hparams.loss == "mse":
+            per = F.mse_loss(a, b, reduction="none")
+        else:
+            per = F.smooth_l1_loss(a, b, beta=0.1, reduction="none")
+        per = per.mean(dim=3).masked_fill(~mask[:, None, :], float("inf"))
+        nearest = per.min(dim=2).values                      # (B, K)
+        keep = mask.any(dim=1)
+        if not keep.any():
+            return out.sum() * 0.0
+        nearest, rects, scores = nearest[keep], rects[keep], scores[keep]
+        regression = nearest.min(dim=1).values + RELAXED_WTA * nearest.mean(dim=1)
+        hits = rect_metric_hits(rects.detach(), targets[keep], mask[keep]).float()
+        score = F.binary_cross_entropy_with_logits(scores, hits)
+        return regression.mean() + SCORE_WEIGHT * score
+
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
+        multi = self.hparams.head_type == "rect_cossin_mh"
         if len(batch) == 3:  # positive="nearest": all positives, padded, with a mask
             images, targets, mask = batch
-            loss = self._nearest_loss(self.model(images), targets, mask)
+            out = self.model(images)
+            loss = (self._hypotheses_loss(out, targets, mask) if multi
+                    else self._nearest_loss(out, targets, mask))
         else:
             images, targets = batch
-            loss = self._loss(self.model(images), targets)
+            out = self.model(images)
+            loss = (self._hypotheses_loss(out, targets[:, None, :], torch.ones_like(targets[:, :1], dtype=torch.bool))
+                    if multi else self._loss(out, targets))
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True,
                  batch_size=len(images), sync_dist=True)
         return loss

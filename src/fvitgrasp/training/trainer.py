@@ -72,20 +72,65 @@ def init_output_bias(model, dataset, indices, geometry, head_type: str) -> None:
         return
     mean = torch.as_tensor(np.concatenate(targets).mean(axis=0), dtype=torch.float32)
     last = model.head.mlp[-1]
+    if head_type == "rect_cossin_mh":  # every hypothesis at the mean, the scores at 0
+        from fvitgrasp.models.encoding import HYPOTHESES
+
+        mean = torch.cat([mean.repeat(HYPOTHESES), torch.zeros(HYPOTHESES)])
     with torch.no_grad():
         last.bias.copy_(mean.to(last.bias.device))
+
+
+def init_hypotheses_from(model, single, noise: float = 0.05, seed: int = 0) -> None:
+    """Start a ``rect_cossin_mh`` ``model`` from a trained ``rect_cossin`` model ``single``
+    of the same configuration otherwise: every weight copied, and hypothesis ``k`` of the
+    last layer ``single``'s one rectangle turned by ``k x 180 / HYPOTHESES`` degrees (a
+    rotation of its ``(cos 2theta, sin 2theta)`` rows), with Gaussian noise of ``noise`` x
+    the layer's weight spread: winner-takes-all needs them apart to specialise, and the
+    grasps a scene's labels may hold instead of the one predicted are mostly the same place
+    closed along another axis. Scores start at 0."""
+    import math
+
+    import torch
+
+    from fvitgrasp.models.encoding import HYPOTHESES
+
+    src, dst = single.head.mlp[-1], model.head.mlp[-1]
+    prefix = next(name for name, m in single.named_modules() if m is src)
+    state = dict(single.state_dict())
+    w, b = state.pop(prefix + ".weight"), state.pop(prefix + ".bias")
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if sorted(missing) != sorted([prefix + ".weight", prefix + ".bias"]) or unexpected:
+        raise ValueError(f"cannot start the hypotheses from this model: missing {missing}, unexpected {unexpected}")
+    gen = torch.Generator().manual_seed(seed)
+    d = w.shape[0]
+    with torch.no_grad():
+        dst.weight.zero_()
+        dst.bias.zero_()
+        for k in range(HYPOTHESES):
+            phi = 2 * math.pi * k / HYPOTHESES  # 2theta turns by twice the rectangle's turn
+            turn = torch.eye(d)
+            turn[2:4, 2:4] = torch.tensor([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+            dst.weight[k * d:(k + 1) * d] = turn @ w + noise * w.std() * torch.randn(w.shape, generator=gen)
+            dst.bias[k * d:(k + 1) * d] = turn @ b
 
 
 def init_from_checkpoint(model, name_or_path: str) -> None:
     """Start ``model`` from a project checkpoint (a path or a shipped name such as
     ``drake-bin``): fine-tuning. A checkpoint of another model, head or input size is refused
-    with the fields that differ, before any weight is copied."""
+    with the fields that differ, before any weight is copied; the one exception is a
+    ``rect_cossin`` checkpoint for a ``rect_cossin_mh`` model (:func:`init_hypotheses_from`)."""
     from fvitgrasp.models.checkpoint_io import config_differences, load_weights_into, read_sidecar
     from fvitgrasp.pretrained import resolve_checkpoint
 
     path = resolve_checkpoint(name_or_path)
     saved, _, _ = read_sidecar(path)
     differ = config_differences(saved, model.config)
+    if set(differ) == {"head_type"} and differ["head_type"] == ("rect_cossin", "rect_cossin_mh"):
+        from fvitgrasp.models.checkpoint_io import load_checkpoint
+
+        single, _ = load_checkpoint(path, map_location="cpu")
+        init_hypotheses_from(model, single)
+        return
     if differ:
         raise ValueError(f"--init {name_or_path}: {path} holds another model ("
                          + ", ".join(f"{k} {there!r} there, {here!r} here" for k, (there, here) in differ.items())
