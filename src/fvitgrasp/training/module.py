@@ -29,8 +29,9 @@ from fvitgrasp.models.registry import create_model
 #: relaxed winner-takes-all: every hypothesis is also pulled to its nearest target with this
 #: weight, so that none is left where no data is (a "dead" hypothesis)
 RELAXED_WTA = 0.05
-#: weight of the hypotheses' score loss (binary cross-entropy) beside the regression loss
-SCORE_WEIGHT = 0.02
+#: weight of the hypotheses' score loss (binary cross-entropy) beside the regression loss;
+#: at 0.02 the scores learnt only which hypothesis hits most often (docs/drake-bin.md)
+SCORE_WEIGHT = 0.5
 
 
 def rect_metric_hits(rects: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor,
