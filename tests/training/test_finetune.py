@@ -81,6 +81,19 @@ def test_a_multi_hypothesis_head_starts_from_a_one_rectangle_checkpoint_and_pred
     assert rect.array.shape == (1, 5)
 
 
+def test_a_multi_hypothesis_head_trains_from_scratch_with_every_hypothesis_at_the_mean_target(cornell_sample_dir, tmp_path):
+    from fvitgrasp.models.encoding import HYPOTHESES, split_hypotheses
+
+    seen = WeightsAtStart()
+    train(_config(cornell_sample_dir, tmp_path / "a", head="rect_cossin_mh"), callbacks=[seen])
+    bias = [v for k, v in seen.state.items() if k.startswith("head.") and k.endswith(".bias")][-1]
+    rects, scores = split_hypotheses(bias[None])
+    assert torch.count_nonzero(scores) == 0
+    for k in range(1, HYPOTHESES):
+        torch.testing.assert_close(rects[0, k], rects[0, 0])
+    assert 0.0 < float(rects[0, 0, 0]) < 1.0  # a centre inside the input, not the bias' 0
+
+
 def test_init_and_pretrained_together_are_refused():
     with pytest.raises(ValueError, match="not both"):
         TrainConfig(dataset="d", out="o", init="a.safetensors", pretrained="litv2_s.pth")

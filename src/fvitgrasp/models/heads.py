@@ -19,9 +19,9 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["HEAD_OUT_DIMS", "GraspHead", "head_out_dim"]
-
 from fvitgrasp.models.encoding import HEAD_OUTPUT_DIMS as HEAD_OUT_DIMS  # head_type -> number of outputs
+
+__all__ = ["HEAD_OUT_DIMS", "GraspHead", "head_out_dim"]
 
 
 def head_out_dim(head_type: str) -> int:

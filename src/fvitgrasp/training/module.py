@@ -37,7 +37,7 @@ SCORE_WEIGHT = 0.5
 def rect_metric_hits(rects: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor,
                      angle_deg: float = 30.0, overlap: float = 0.5) -> torch.Tensor:
     """``(B, K)`` bool: whether hypothesis ``k`` would pass the rectangle metric against one
-    of its image's valid targets, by a differentiable-free proxy on the ``rect_cossin``
+    of its image's valid targets, judged (not differentiably) on the ``rect_cossin``
     encoding of a square input: the angle within ``angle_deg`` and the centre close enough
     that the target shifted by the offset keeps ``overlap`` of its area (the offset taken
     along and across the target's closing axis; IoU > 0.25 for equal rectangles needs 0.4).
