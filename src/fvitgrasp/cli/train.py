@@ -82,7 +82,8 @@ def register(subparsers) -> None:
     g.add_argument("--init", default=None, metavar="CKPT",
                    help="fvitgrasp checkpoint (a .safetensors path or a shipped name such as drake-bin) "
                    "whose weights start the run, to fine-tune it; it must have this run's --model, "
-                   "--head and --img-size (default: none)")
+                   "--head and --img-size (a rect_cossin one may start --head rect_cossin_mh: its "
+                   "rectangle starts all four) (default: none)")
     g.add_argument("--deform-impl", choices=("gather", "torchvision"), default=defaults.deform_impl,
                    help="deformable token merging: gather (grid_sample + matmul, exact, ~2x faster to "
                    f"train on a CPU) or torchvision's deform_conv2d (default: {defaults.deform_impl})")
