@@ -13,7 +13,6 @@ from fvitgrasp.geometry.rects import GraspRects
 from fvitgrasp.models.encoding import (
     HEAD_OUTPUT_DIMS,
     HYPOTHESES,
-    TARGET_DIMS,
     decode_outputs,
     encode_targets,
     images_to_tensor,
@@ -56,7 +55,6 @@ def test_round_trip(head, size):
 
 def test_rect_encoding_values():
     rects = GraspRects([112.0, 56.0, -math.pi / 4, 44.8, 22.4])
-    assert all(TARGET_DIMS[h] == HEAD_OUTPUT_DIMS[h] for h in HEADS)
     t = encode_targets(rects, "rect", (224, 224))[0]
     np.testing.assert_allclose(t, [0.5, 0.25, -0.5, 0.2, 0.1], atol=1e-6)
     c = encode_targets(rects, "rect_cossin", (224, 224))[0]
@@ -166,7 +164,8 @@ def test_multi_hypothesis_head_decodes_its_best_scored_rectangle():
     size = (192, 192)
     rects = _random_rects(np.random.default_rng(2), 3 * HYPOTHESES, size)
     hyps = encode_targets(rects, "rect_cossin_mh", size).reshape(3, HYPOTHESES, 6)
-    assert TARGET_DIMS["rect_cossin_mh"] == 6 and output_dim("rect_cossin_mh") == HYPOTHESES * 7
+    assert encode_targets(rects, "rect_cossin_mh", size).shape == (3 * HYPOTHESES, 6)
+    assert output_dim("rect_cossin_mh") == HYPOTHESES * 7
     scores = np.array([[0.0, 3.0, 1.0, -1.0], [5.0, 0.0, 0.0, 0.0], [-2.0, -3.0, -1.0, -0.5]])[:, :HYPOTHESES]
     out = np.concatenate([hyps.reshape(3, -1), scores], axis=1)
     back = decode_outputs(out, "rect_cossin_mh", size)

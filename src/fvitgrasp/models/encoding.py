@@ -59,9 +59,6 @@ HEAD_OUTPUT_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8,
                                     "rect_cossin_mh": HYPOTHESES * 7}
 """Network output size per head type."""
 
-TARGET_DIMS: dict[str, int] = {"rect": 5, "rect_cossin": 6, "polygon": 8, "rect_cossin_mh": 6}
-"""Size of one encoded target rectangle per head type (:func:`encode_targets`)."""
-
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 

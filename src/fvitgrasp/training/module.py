@@ -150,14 +150,22 @@ class GraspLitModule(L.LightningModule):
         full circle of angles) pulls the prediction to the closest one instead of to their
         average, which need not be a grasp at all.
         """
-        pred = pred.float()[:, None, :].expand_as(targets)
-        if self.hparams.loss == "mse":
-            per = F.mse_loss(pred, targets, reduction="none")
-        else:
-            per = F.smooth_l1_loss(pred, targets, beta=0.1, reduction="none")
-        per = per.mean(dim=2).masked_fill(~mask, float("inf"))
+        per = self._per_target(pred.float()[:, None, :], targets, mask)[:, 0]
         best = per.min(dim=1).values
         return best[torch.isfinite(best)].mean()
+
+    def _per_target(self, preds: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``(B, K, P)``: the loss of each of ``preds`` (B, K, D) against each of ``targets``
+        (B, P, D), averaged over D; ``inf`` where ``mask`` (B, P) marks padding."""
+        B, K, D = preds.shape
+        P = targets.shape[1]
+        a = preds[:, :, None, :].expand(B, K, P, D)
+        b = targets[:, None, :, :].expand(B, K, P, D)
+        if self.hparams.loss == "mse":
+            per = F.mse_loss(a, b, reduction="none")
+        else:
+            per = F.smooth_l1_loss(a, b, beta=0.1, reduction="none")
+        return per.mean(dim=3).masked_fill(~mask[:, None, :], float("inf"))
 
     def _hypotheses_loss(self, out: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """A ``rect_cossin_mh`` head's loss: relaxed winner-takes-all regression (the
@@ -166,16 +174,7 @@ class GraspLitModule(L.LightningModule):
         score against whether it would count as a grasp (:func:`rect_metric_hits`).
         ``targets`` (B, P, 6) with ``mask`` (B, P), as for :meth:`_nearest_loss`."""
         rects, scores = split_hypotheses(out.float())
-        B, K, D = rects.shape
-        P = targets.shape[1]
-        a = rects[:, :, None, :].expand(B, K, P, D)
-        b = targets[:, None, :, :].expand(B, K, P, D)
-        if self.hparams.loss == "mse":
-            per = F.mse_loss(a, b, reduction="none")
-        else:
-            per = F.smooth_l1_loss(a, b, beta=0.1, reduction="none")
-        per = per.mean(dim=3).masked_fill(~mask[:, None, :], float("inf"))
-        nearest = per.min(dim=2).values                      # (B, K)
+        nearest = self._per_target(rects, targets, mask).min(dim=2).values  # (B, K)
         keep = mask.any(dim=1)
         if not keep.any():
             return out.sum() * 0.0
