@@ -102,3 +102,20 @@ def test_hypotheses_start_from_the_one_rectangle_model_turned_about_its_angle():
         np.testing.assert_allclose(got[:, [0, 1, 3, 4]], one[:, [0, 1, 3, 4]], atol=1e-4)
         turn = (got[:, 2] - one[:, 2] - k * math.pi / HYPOTHESES + math.pi / 2) % math.pi - math.pi / 2
         np.testing.assert_allclose(turn, 0.0, atol=1e-4)
+
+
+@pytest.mark.parametrize("loss", ["smooth_l1", "mse"])
+def test_the_nearest_positive_loss_is_the_loss_against_the_closest_valid_target(loss):
+    """The one-rectangle loss of ``--positive nearest``, which shares its per-target loss
+    with the hypotheses' one: padding never counts, and images without a target add nothing."""
+    module = GraspLitModule("fvit_grasp_tiny", "rect_cossin", img_size=64, loss=loss)
+    pred = _enc([[96, 96, 0.3, 40, 14], [30, 30, 0.0, 20, 10]])
+    targets = torch.zeros(2, 3, 6)
+    targets[0, 0] = _enc([[150, 150, 1.0, 40, 14]])[0]
+    targets[0, 1] = _enc([[97, 96, 0.3, 40, 14]])[0]  # the nearest
+    targets[0, 2] = pred[0]                               # identical, but padding
+    mask = torch.tensor([[True, True, False], [False, False, False]])
+    got = module._nearest_loss(pred, targets, mask)
+    expected = module._loss(pred[:1], targets[0, 1][None])
+    torch.testing.assert_close(got, expected)
+    assert float(got) > 0
