@@ -58,6 +58,8 @@ def test_bad_settings_are_named():
         SyntheticConfig(max_positives=0)
     with pytest.raises(ValueError, match="label_grasps"):
         SyntheticConfig(label_grasps=0)
+    with pytest.raises(ValueError, match=r"label_search must be one of \['episode', 'v1'\], found 'v3'"):
+        SyntheticConfig(label_search="v3")
     with pytest.raises(ValueError, match="camera_jitter"):
         SyntheticConfig(camera_jitter=-0.1)
     with pytest.raises(ValueError, match="drop must be one of"):
@@ -173,12 +175,14 @@ def test_generated_scenes_load_as_cornell(generated):
         assert depth.shape == (480, 640) and depth.dtype == np.float32
         assert 3 <= len(scene.positives) <= 24 and len(scene.positives) == info["n_positives"]
         assert len(scene.negatives) == info["n_negatives"]
-        # positives are distinct: no two both closer than 8 px and within 15 degrees
+        # positives are distinct: no two both closer than 8 px and within 15 degrees (less
+        # what the files' two decimals can move a pair across either threshold)
         r = scene.positives.array
         d = np.linalg.norm(r[:, None, :2] - r[None, :, :2], axis=2)
         dth = np.abs((r[:, None, 2] - r[None, :, 2] + np.pi / 2) % np.pi - np.pi / 2)
-        dup = (d <= 8.0) & (dth <= np.deg2rad(15.0))
-        assert not np.any(dup[np.triu_indices(len(r), 1)])
+        dup = (d <= 8.0 - 0.02) & (dth <= np.deg2rad(15.0 - 0.1))
+        iu = np.triu_indices(len(r), 1)
+        assert not np.any(dup[iu]), (d[iu][dup[iu]], np.rad2deg(dth[iu][dup[iu]]))
         # first edge = closing direction: widths are the opening, heights the finger width
         assert np.all(scene.positives.w > scene.positives.h)
 
@@ -229,13 +233,21 @@ def test_rerun_resumes_without_rendering(generated, capsys):
     assert main(args + ["--max-positives", "2"]) == 1
     err = capsys.readouterr().err
     assert "manifest.json: written with other settings (max_positives" in err and "Traceback" not in err
-    assert main(args + ["--label-grasps", "400"]) == 1
+    assert main(args + ["--label-grasps", "100"]) == 1
     assert "other settings (label_grasps" in capsys.readouterr().err
-    # a manifest written before the setting existed (it labelled the best 100 then) resumes
+    assert main(args + ["--label-search", "v1"]) == 1
+    assert "other settings (label_search" in capsys.readouterr().err
+    # a manifest written before the settings existed (the best 100 then, by the v1 checks)
+    # resumes with those settings, and is refused with today's defaults
     manifest = json.loads((out / "manifest.json").read_text())
+    manifest["config"]["label_grasps"] = 100
+    del manifest["config"]["label_search"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert main(args) == 1
+    assert "label_grasps, label_search" in capsys.readouterr().err
     del manifest["config"]["label_grasps"]
     (out / "manifest.json").write_text(json.dumps(manifest))
-    assert main(args) == 0
+    assert main(args + ["--label-grasps", "100", "--label-search", "v1"]) == 0
     assert "resuming: 2 of 2 scenes" in capsys.readouterr().out
 
 
@@ -261,6 +273,27 @@ def test_a_scene_rendered_in_the_cached_context_is_the_one_a_fresh_diagram_rende
     np.testing.assert_array_equal(cached.depth, fresh.depth)
     np.testing.assert_array_equal(cached.positives, fresh.positives)
     assert len(fresh.positives) > 0
+
+
+@pytest.mark.sim
+def test_a_flat_cracker_box_is_labelled_by_v1_only(drake_models):
+    """Drop seed 5001 leaves the cracker box lying flat, wider than the gripper opens in every
+    direction: an episode ends it as ungraspable before any search. v1 labelled the pinches
+    its search finds on the box's edges; the episode labeller writes no such scene and says
+    why, with the extents."""
+    from fvitgrasp.sim.grasping import GripperCollisionChecker
+    from fvitgrasp.sim.scenario import DropSpec, Scenario
+    from fvitgrasp.sim.synthetic import render_scene
+
+    scenario = Scenario("003_cracker_box", 5001, drop=DropSpec(distribution="whole-bin"))
+    checker = GripperCollisionChecker(scenario)
+    labels = {name: render_scene(scenario, checker, SyntheticConfig(label_search=name), np.random.default_rng(0))
+              for name in ("v1", "episode")}
+    assert labels["v1"].info["graspable"] is False and labels["episode"].info["graspable"] is False
+    assert len(labels["v1"].positives) > 0 and "skipped" not in labels["v1"].info
+    assert len(labels["episode"].positives) == 0
+    assert labels["episode"].info["skipped"].startswith("ungraspable: every horizontal width")
+    np.testing.assert_array_equal(labels["v1"].rgb, labels["episode"].rgb)  # the same scene
 
 
 def test_an_interrupted_run_records_what_it_finished_and_a_rerun_renders_the_rest(tmp_path, monkeypatch):

@@ -111,9 +111,16 @@ def register(subparsers) -> None:
     p.add_argument("--max-positives", "--top-k", dest="max_positives", type=int, default=24,
                    help="--generate-dataset: at most this many positives per scene: the distinct feasible "
                         "grasps, best first (default 24)")
-    p.add_argument("--label-grasps", type=int, default=100,
+    p.add_argument("--label-grasps", type=int, default=400,
                    help="--generate-dataset: the sampler's best antipodal candidates per scene that are "
-                        "checked against the bins; the distinct feasible ones are the positives (default 100)")
+                        "checked against the bins; the distinct feasible ones are the positives (default 400; "
+                        "the shipped drake-bin data: 100)")
+    p.add_argument("--label-search", choices=("episode", "v1"), default="episode",
+                   help="--generate-dataset: which checks make a candidate a positive: episode (default), the "
+                        "episodes' own filters (6 mm from the bins, pads below the object's top, no wall "
+                        "between the jaws, straight-down approaches on top faces; scenes an episode ends as "
+                        "ungraspable are skipped), or v1, those the shipped drake-bin data was made with "
+                        "(docs/simulation.md, 'Synthetic dataset')")
     p.add_argument("--n-negatives", type=int, default=3,
                    help="--generate-dataset: negative (rejected) rectangles per scene (default 3)")
     p.add_argument("--camera-jitter", type=float, default=0.02,
@@ -367,7 +374,7 @@ def _generate(args, objects) -> int:
     base = _scenario(args, objects[0], 0) if args.scenario is not None else None
     config = SyntheticConfig(objects=tuple(objects), seed_offset=args.seed_offset,
                              drop=args.drop or "whole-bin", max_positives=args.max_positives,
-                             label_grasps=args.label_grasps,
+                             label_grasps=args.label_grasps, label_search=args.label_search,
                              n_negatives=args.n_negatives, camera_jitter=args.camera_jitter,
                              n_looks=args.n_looks, base_scenario=base)
     from fvitgrasp.atomic import lock_folder
@@ -380,8 +387,10 @@ def _generate(args, objects) -> int:
     rows = [manifest["scenes"][s] for s in stems if s in manifest["scenes"]]
     written = [r for r in rows if "skipped" not in r]
     rate = manifest.get("last_run", {}).get("scenes_per_s")
-    print(f"{len(written)} scenes written, {len(rows) - len(written)} skipped (no feasible grasp) "
-          f"in {args.generate_dataset}; {sum(r['n_positives'] for r in written)} positive and "
+    n_ungraspable = sum(r.get("skipped", "").startswith("ungraspable") for r in rows)
+    n_unlabelled = len(rows) - len(written) - n_ungraspable
+    print(f"{len(written)} scenes written, {n_ungraspable} skipped as ungraspable (an episode ends them before "
+          f"any search), {n_unlabelled} skipped with no feasible grasp, in {args.generate_dataset}; {sum(r['n_positives'] for r in written)} positive and "
           f"{sum(r['n_negatives'] for r in written)} negative rectangles"
           + (f"; {rate} scenes/s with {args.workers} worker(s)" if rate else "")
           + f"; see {manifest_name(shard)}")

@@ -19,8 +19,9 @@ Files per scene ``pcdXXXX`` (what :class:`fvitgrasp.data.CornellDataset` reads u
 
 The manifest also says whether the scene is ``graspable`` at all
 (:func:`fvitgrasp.geometry.graspability.assess_graspability`: a cracker box lying flat is
-wider than the gripper opens, and an episode ends such a scene before any detector runs);
-the search may still label grasps along its edges there, so ``evaluate`` reports its
+wider than the gripper opens, and an episode ends such a scene before any detector runs).
+The default label search (``"episode"``, :data:`LABEL_SEARCHES`) writes no such scene; the
+shipped data's (``"v1"``) labelled pinches along its edges there, so ``evaluate`` reports its
 metrics over the graspable scenes as well.
 
 A rectangle is the projection of the jaw "footprint" at the grasp: centred between the pads
@@ -82,7 +83,9 @@ class SyntheticConfig:
     kept), so an object seen from above gets the range of angles a person would label.
     ``label_grasps``: how many of the sampler's antipodal candidates (best scored first) are
     checked against the bins and labelled; the distinct feasible ones among them are the
-    positives. ``n_negatives``: rejected candidates per scene; ``jaw_margin`` (m): free
+    positives. ``label_search``: which checks make a candidate feasible (a key of
+    :data:`LABEL_SEARCHES`: ``"v1"``, those the shipped data was made with; ``"episode"``, the
+    filters the episodes' own search applies as well). ``n_negatives``: rejected candidates per scene; ``jaw_margin`` (m): free
     opening drawn beside the object on each side.
 
     Domain randomisation (each drawn per scene from the scene's seed; 0 switches it off):
@@ -96,7 +99,8 @@ class SyntheticConfig:
     seed_offset: int = 1000
     drop: str = "whole-bin"
     max_positives: int = 24
-    label_grasps: int = 100
+    label_grasps: int = 400
+    label_search: str = "episode"
     dedup_px: float = 8.0
     dedup_deg: float = 15.0
     n_negatives: int = 3
@@ -112,6 +116,8 @@ class SyntheticConfig:
             (self.drop in DROP_DISTRIBUTIONS, f"drop must be one of {DROP_DISTRIBUTIONS}, found {self.drop!r}"),
             (self.max_positives >= 1, f"max_positives must be >= 1, found {self.max_positives}"),
             (self.label_grasps >= 1, f"label_grasps must be >= 1, found {self.label_grasps}"),
+            (self.label_search in LABEL_SEARCHES,
+             f"label_search must be one of {sorted(LABEL_SEARCHES)}, found {self.label_search!r}"),
             (self.dedup_px >= 0, f"dedup_px must be >= 0, found {self.dedup_px}"),
             (self.dedup_deg >= 0, f"dedup_deg must be >= 0, found {self.dedup_deg}"),
             (self.n_negatives >= 0, f"n_negatives must be >= 0, found {self.n_negatives}"),
@@ -174,7 +180,7 @@ class SceneLabels:
 
 
 #: what a manifest written before a setting existed had, so that such a folder resumes
-RECORD_DEFAULTS_BEFORE = {"label_grasps": 100}
+RECORD_DEFAULTS_BEFORE = {"label_grasps": 100, "label_search": "v1"}
 
 #: The grasp search the labels come from: every feasible candidate is checked, with the
 #: settings the shipped ``drake-bin`` data was generated with (fixed seed count, no
@@ -185,6 +191,36 @@ RECORD_DEFAULTS_BEFORE = {"label_grasps": 100}
 LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
                                    depth_weight=0.0, axis_weight=0.0, top_face_axis_weight=0.0, min_pad_overlap=-np.inf, jaws_clear=False,
                                    near_wall_weight=0.0, landing_depth=0.0)
+
+@dataclass(frozen=True)
+class LabelSearch:
+    """How a scene's positives are found: the grasp search's settings, and whether a scene
+    that an episode ends as ``ungraspable`` before any search (a flat cracker box: every
+    horizontal width wider than the gripper opens) is labelled at all."""
+
+    settings: GraspSearchSettings
+    label_ungraspable: bool
+
+
+#: The label searches by name (``SyntheticConfig.label_search``).
+#:
+#: ``"v1"``: the shipped ``drake-bin`` data. It labelled flat cracker boxes with the pinches
+#: the search finds on their edges and corners, grasps no episode attempts.
+#:
+#: ``"episode"`` keeps v1's fixed seed count and ranking (every feasible candidate is a label,
+#: so the ranking only decides which ``label_grasps`` are checked) and adds what an episode's
+#: search drops candidates for: closer than 6 mm to the bins; less than 5 mm of pad below the
+#: object's top (pads that close above a flat top catch nothing); a bin wall between the open
+#: jaws. It adds the upward-face seeds' straight-down approaches, and writes no scene that an
+#: episode would end as ungraspable (the manifest records it as skipped, with its extents).
+LABEL_SEARCHES = {
+    "v1": LabelSearch(LABEL_SEARCH, label_ungraspable=True),
+    "episode": LabelSearch(dataclasses.replace(LABEL_SEARCH, n_top_seeds=GraspSearchSettings.n_top_seeds,
+                                               clearance=GraspSearchSettings.clearance,
+                                               min_pad_overlap=GraspSearchSettings.min_pad_overlap,
+                                               jaws_clear=True),
+                           label_ungraspable=False),
+}
 
 
 def jaw_corners_W(X_WG: np.ndarray, width: np.ndarray, gripper: GripperSpec = WSG_50,
@@ -310,14 +346,18 @@ def render_scene(scenario: Scenario, checker, config: SyntheticConfig,
     if len(obs.p_W) < 30:
         info["skipped"] = f"object not seen ({len(obs.p_W)} points)"
         return SceneLabels(obs.view.rgb, obs.view.depth, empty, empty, X_WO, info, mask)
-    # the lever arm about the cloud's mean, as when the shipped data was made (the episodes'
-    # search now takes the footprint's middle, a closer stand-in for the centre of mass)
-    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker,
-                          settings=dataclasses.replace(LABEL_SEARCH, max_grasps=config.label_grasps),
-                          object_centre_W=obs.p_W.mean(axis=0))
+    labeller = LABEL_SEARCHES[config.label_search]
     verdict = assess_graspability(obs.p_W, WSG_50.pad_gap(), scenario.bins[0].floor_z_W())
     # an episode ends such a scene as "ungraspable" before any detector looks at it
     info["graspable"] = bool(verdict.graspable)
+    if not verdict.graspable and not labeller.label_ungraspable:
+        info["skipped"] = verdict.reason
+        return SceneLabels(obs.view.rgb, obs.view.depth, empty, empty, X_WO, info, mask)
+    # the lever arm about the cloud's mean, as when the shipped data was made (the episodes'
+    # search now takes the footprint's middle, a closer stand-in for the centre of mass)
+    found = search_grasps(obs.p_W, obs.n_W, scenario, source, rng, checker,
+                          settings=dataclasses.replace(labeller.settings, max_grasps=config.label_grasps),
+                          object_centre_W=obs.p_W.mean(axis=0))
     g = found.grasps
     pos_idx = found.order
     neg_idx = np.flatnonzero(~found.feasible)[: config.n_negatives] if len(g) else np.zeros(0, int)
