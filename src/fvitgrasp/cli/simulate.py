@@ -390,7 +390,8 @@ def _generate(args, objects) -> int:
     n_ungraspable = sum(r.get("skipped", "").startswith("ungraspable") for r in rows)
     n_unlabelled = len(rows) - len(written) - n_ungraspable
     print(f"{len(written)} scenes written, {n_ungraspable} skipped as ungraspable (an episode ends them before "
-          f"any search), {n_unlabelled} skipped with no feasible grasp, in {args.generate_dataset}; {sum(r['n_positives'] for r in written)} positive and "
+          f"any search), {n_unlabelled} skipped with no feasible grasp, in {args.generate_dataset}; "
+          f"{sum(r['n_positives'] for r in written)} positive and "
           f"{sum(r['n_negatives'] for r in written)} negative rectangles"
           + (f"; {rate} scenes/s with {args.workers} worker(s)" if rate else "")
           + f"; see {manifest_name(shard)}")
