@@ -85,8 +85,8 @@ class SyntheticConfig:
     checked against the bins and labelled; the distinct feasible ones among them are the
     positives. ``label_search``: which checks make a candidate feasible (a key of
     :data:`LABEL_SEARCHES`: ``"v1"``, those the shipped data was made with; ``"episode"``, the
-    filters the episodes' own search applies as well). ``n_negatives``: rejected candidates per scene; ``jaw_margin`` (m): free
-    opening drawn beside the object on each side.
+    filters the episodes' own search applies as well). ``n_negatives``: rejected candidates
+    per scene; ``jaw_margin`` (m): free opening drawn beside the object on each side.
 
     Domain randomisation (each drawn per scene from the scene's seed; 0 switches it off):
     ``camera_jitter`` (m): uniform +- displacement of the camera position (the look-at
@@ -191,6 +191,7 @@ RECORD_DEFAULTS_BEFORE = {"label_grasps": 100, "label_search": "v1"}
 LABEL_SEARCH = GraspSearchSettings(max_feasible=None, seeds_per_point=None, n_top_seeds=0, clearance=0.003,
                                    depth_weight=0.0, axis_weight=0.0, top_face_axis_weight=0.0, min_pad_overlap=-np.inf, jaws_clear=False,
                                    near_wall_weight=0.0, landing_depth=0.0)
+
 
 @dataclass(frozen=True)
 class LabelSearch:
