@@ -185,3 +185,38 @@ def test_grasp_centred_samples_crop_about_the_drawn_positive(cornell_sample_dir)
     assert np.all(np.abs(centre - 31.5) <= 10 + 1e-6)
     with pytest.raises(ValueError, match="needs the point to crop about"):
         geometry.affine((640, 480))
+
+
+def test_weight_by_positives_draws_scenes_with_few_grasps_more_often(cornell_sample_dir):
+    from fvitgrasp.training.data import make_loader
+
+    cornell = CornellDataset(cornell_sample_dir)
+    train_set = GraspTrainingSet(cornell, np.arange(len(cornell)), InputGeometry(64, 240), "rect")
+    counts = train_set.n_positives
+    assert counts.min() < counts.max()  # the sample's scenes differ, or this test shows nothing
+    assert train_set.draw_weights(0.0) is None
+    weights = train_set.draw_weights(1.0)
+    loader = make_loader(train_set, 4, train=True, seed=3, weights=weights)
+    n_epochs = 400
+    drawn = np.concatenate([list(iter(loader.sampler)) for _ in range(n_epochs)])
+    assert len(drawn) == n_epochs * len(cornell)  # an epoch is still one scene count of draws
+    share = np.bincount(drawn, minlength=len(cornell)) / len(drawn)
+    expected = (1.0 / counts) / (1.0 / counts).sum()
+    np.testing.assert_allclose(share, expected, atol=0.02)
+    few, many = int(np.argmin(counts)), int(np.argmax(counts))
+    assert share[few] > share[many]
+    # the same seed draws the same scenes
+    first, second = (list(iter(make_loader(train_set, 4, train=True, seed=3, weights=weights).sampler))
+                     for _ in range(2))
+    assert first == second
+
+
+def test_weight_by_positives_is_checked():
+    from fvitgrasp.training.data import make_loader
+
+    with pytest.raises(ValueError, match="weight_by_positives must be >= 0"):
+        TrainConfig(dataset="d", out="o", weight_by_positives=-1.0)
+    with pytest.raises(ValueError, match="training loader"):
+        make_loader(list(range(3)), 2, train=False, weights=np.ones(3))
+    with pytest.raises(ValueError, match="2 draw weights for a dataset of 3"):
+        make_loader(list(range(3)), 2, train=True, weights=np.ones(2))

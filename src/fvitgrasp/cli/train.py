@@ -111,6 +111,11 @@ def register(subparsers) -> None:
                    help="which positive rectangle the loss uses: a random one per image per epoch "
                    "(Cornell protocol), the one nearest to the prediction (scenes with many valid "
                    f"grasps, e.g. synthetic ones), or always the first (default: {defaults.positive})")
+    g.add_argument("--weight-by-positives", type=float, default=defaults.weight_by_positives, metavar="P",
+                   help="draw training scenes with probability proportional to (their positive "
+                   "rectangles)^-P, with replacement: scenes with few valid grasps (a box against a "
+                   "bin wall, only grasps along the wall) come up more often; 0 = shuffled epochs, "
+                   f"every scene once (default: {defaults.weight_by_positives:g})")
     g.add_argument("--colour-jitter", type=float, default=aug.colour_jitter,
                    help="random brightness / contrast / saturation factors in [1-j, 1+j] and hue in "
                    f"[-j/4, j/4] (default: {aug.colour_jitter:g}, off)")
@@ -187,6 +192,7 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         object_ids=args.object_ids,
         skip_ungraspable=args.skip_ungraspable,
         positive=args.positive,
+        weight_by_positives=args.weight_by_positives,
         augment=AugmentConfig(enabled=not args.no_augment, colour_jitter=args.colour_jitter,
                               max_translation_px=args.max_translation),
         img_size=args.img_size,

@@ -62,6 +62,10 @@ class TrainConfig:
     # loss is taken against the positive nearest to the prediction: for scenes with many
     # valid grasps, e.g. a can's full circle of angles), or "first" (debugging / overfit)
     positive: str = "random"
+    # scenes are drawn with probability proportional to (their positives)^-weight_by_positives:
+    # a scene with few valid grasps (an object against a wall, whose grasps must close along
+    # it) comes up more often than one with a full circle of them; 0: uniform epochs
+    weight_by_positives: float = 0.0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # model input
     img_size: int = 224
@@ -124,6 +128,8 @@ class TrainConfig:
             (not (self.init and self.pretrained),
              "give init (a whole fvitgrasp model) or pretrained (an ImageNet backbone), not both"),
             (self.crop_size > 0, f"crop_size must be positive, found {self.crop_size}"),
+            (self.weight_by_positives >= 0,
+             f"weight_by_positives must be >= 0, found {self.weight_by_positives}"),
             (self.batch_size > 0, f"batch_size must be positive, found {self.batch_size}"),
             (self.lr > 0, f"lr must be positive, found {self.lr}"),
             (self.epochs > 0 or self.max_steps > 0, "give epochs > 0 or max_steps > 0"),

@@ -182,10 +182,24 @@ class GraspTrainingSet(Dataset):
         self.head_type = head_type
         self.augment = augment if augment is not None else AugmentConfig()
         self.positive = positive
+        counts = []
         for i in range(len(self.scenes.indices)):
             scene = self.scenes.scene(i)
             if len(scene.positives) == 0:
                 raise ValueError(f"scene {scene.scene_id} has no positive grasp rectangle")
+            counts.append(len(scene.positives))
+        self.n_positives = np.asarray(counts, dtype=np.int64)
+
+    def draw_weights(self, power: float) -> np.ndarray | None:
+        """Per-scene drawing weights ``n_positives ** -power`` (None for ``power=0``:
+        uniform epochs). The positives a scene's labeller found measure how constrained its
+        answer is: a box against a wall has a few grasps along the wall, one in the open a
+        full circle of them, and the first are the ones a uniform draw teaches least."""
+        if power < 0:
+            raise ValueError(f"weight_by_positives must be >= 0, found {power}")
+        if power == 0:
+            return None
+        return self.n_positives.astype(np.float64) ** -float(power)
 
     def __len__(self) -> int:
         return len(self.scenes.indices)
@@ -320,14 +334,29 @@ def make_loader(
     train: bool,
     num_workers: int = 0,
     seed: int = 0,
+    weights: np.ndarray | None = None,
 ) -> DataLoader:
-    """A DataLoader with a seeded generator (shuffling and per-worker seeds derive from it)."""
+    """A DataLoader with a seeded generator (shuffling and per-worker seeds derive from it).
+
+    ``weights`` (training only): draw ``len(dataset)`` scenes per epoch with replacement, each
+    with probability proportional to its weight, instead of a shuffled pass."""
+    from torch.utils.data import WeightedRandomSampler
+
     generator = torch.Generator()
     generator.manual_seed(seed)
+    sampler = None
+    if weights is not None:
+        if not train:
+            raise ValueError("draw weights are for a training loader; evaluation visits every scene once")
+        if len(weights) != len(dataset):
+            raise ValueError(f"{len(weights)} draw weights for a dataset of {len(dataset)} scenes")
+        sampler = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), len(weights),
+                                        replacement=True, generator=generator)
     return DataLoader(
         dataset,
         batch_size=batch_size,
-        shuffle=train,
+        shuffle=train and sampler is None,
+        sampler=sampler,
         drop_last=False,
         num_workers=num_workers,
         collate_fn=None if train else collate_evaluation,

@@ -275,7 +275,8 @@ def check_checkpoint_fits(module, path: Path) -> None:
 
 # settings a resumed run must share with the run it continues (they decide its data and model)
 RESUME_FIXED = ("dataset", "split", "fold", "folds", "split_seed", "val_fraction", "object_ids",
-                "skip_ungraspable", "model", "head", "img_size", "crop_size", "crop_centre", "positive")
+                "skip_ungraspable", "model", "head", "img_size", "crop_size", "crop_centre", "positive",
+                "weight_by_positives")
 
 
 def check_resume_settings(out_dir: Path, config: TrainConfig) -> None:
@@ -369,7 +370,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
             cornell, fit_idx, geometry, config.head, config.augment, config.positive, cache_images
         )
         train_loader = make_loader(train_set, config.batch_size, train=True,
-                                   num_workers=config.num_workers, seed=config.seed)
+                                   num_workers=config.num_workers, seed=config.seed,
+                                   weights=train_set.draw_weights(config.weight_by_positives))
         val_loader = None
         if len(val_idx):
             val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images,
