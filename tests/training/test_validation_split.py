@@ -104,3 +104,57 @@ def test_object_table_is_recorded_absolute(cornell_sample_dir, sample, tmp_path,
     report = evaluate(result.last_path, cornell_sample_dir, progress=False)
     assert not report["warnings"]
     assert sorted(r["scene_id"] for r in report["images"]) == sorted(recorded["test_scene_ids"])
+
+
+def _symlinked_scenes(src, dst, stems):
+    dst.mkdir()
+    for path in src.iterdir():
+        if path.name[:7] in stems:
+            (dst / path.name).symlink_to(path)
+    return dst
+
+
+def test_a_validation_folder_judges_and_every_training_scene_fits(cornell_sample_dir, tmp_path):
+    stems = sorted({p.name[:7] for p in cornell_sample_dir.glob("pcd*r.png")})
+    train_dir = _symlinked_scenes(cornell_sample_dir, tmp_path / "train", set(stems[:7]))
+    val_dir = _symlinked_scenes(cornell_sample_dir, tmp_path / "val", set(stems[7:]))
+    result = train(TrainConfig(
+        dataset=str(train_dir), out=str(tmp_path / "run"), model="fvit_grasp_tiny", img_size=64,
+        crop_size=240, batch_size=4, max_steps=2, epochs=-1, num_workers=0, progress_bar=False,
+        split="all", val_fraction=0.0, val_dataset=str(val_dir),
+    ))
+    meta = json.loads((tmp_path / "run" / "best.json").read_text())["metadata"]
+    assert meta["selection"] == "validation" and result.best_val_accuracy is not None
+    assert meta["split"]["val_dataset"] == str(val_dir.resolve())
+    assert sorted(meta["split"]["val_scene_ids"]) == stems[7:]
+    from fvitgrasp.evaluation.evaluate import evaluate
+
+    fitted = evaluate(result.last_path, train_dir, split="train", progress=False)
+    assert fitted["n_images"] == 7  # nothing of the training folder was held out
+
+
+def test_a_validation_folder_is_checked(cornell_sample_dir, tmp_path):
+    common = dict(out=str(tmp_path / "run"), model="fvit_grasp_tiny", img_size=64, crop_size=240,
+                  batch_size=4, max_steps=1, epochs=-1, num_workers=0, progress_bar=False, split="all")
+    with pytest.raises(ValueError, match="not both"):
+        TrainConfig(dataset=str(cornell_sample_dir), val_dataset=str(tmp_path), val_fraction=0.1, **common)
+    with pytest.raises(ValueError, match="is the training folder"):
+        train(TrainConfig(dataset=str(cornell_sample_dir), val_dataset=str(cornell_sample_dir),
+                          val_fraction=0.0, **common))
+    with pytest.raises(ValueError, match="nope: no such folder"):
+        train(TrainConfig(dataset=str(cornell_sample_dir), val_dataset=str(tmp_path / "nope"),
+                          val_fraction=0.0, **common))
+
+
+@pytest.mark.parametrize("argv, fraction, folder", [
+    ([], 0.1, None),
+    (["--val-dataset", "held_out"], 0.0, "held_out"),
+    (["--val-fraction", "0.2"], 0.2, None),
+])
+def test_the_command_line_validates_on_a_folder_or_a_part(argv, fraction, folder):
+    from fvitgrasp.cli.main import build_parser
+    from fvitgrasp.cli.train import config_from_args
+
+    args = build_parser().parse_args(["train", "--dataset", "d", "--out", "o", *argv])
+    config = config_from_args(args, 0, "o")
+    assert (config.val_fraction, config.val_dataset) == (fraction, folder)

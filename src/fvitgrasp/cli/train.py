@@ -97,10 +97,15 @@ def register(subparsers) -> None:
                    help=f"number of cross-validation folds (default: {defaults.folds})")
     g.add_argument("--split-seed", type=int, default=defaults.split_seed,
                    help=f"seed of the fold assignment (default: {defaults.split_seed})")
-    g.add_argument("--val-fraction", type=float, default=defaults.val_fraction,
+    g.add_argument("--val-fraction", type=float, default=None,
                    help="share of the training folds held out for validation, which picks "
                    "best.safetensors (objects stay whole under --split object); 0 = no "
-                   f"validation, best = last (default: {defaults.val_fraction:g})")
+                   f"validation, best = last (default: {defaults.val_fraction:g}, or 0 with "
+                   "--val-dataset)")
+    g.add_argument("--val-dataset", default=None, metavar="DIR",
+                   help="validate on every scene of this folder instead of a part of the training "
+                   "folds: scenes of other seeds, which neither this run nor the --init weights "
+                   "trained on (default: none)")
     g.add_argument("--object-ids", default=None, metavar="PATH",
                    help="Cornell object-id table for --split object (default: contiguous "
                    "blocks of scenes stand in for objects)")
@@ -160,7 +165,7 @@ def register(subparsers) -> None:
     g.add_argument("--num-workers", type=int, default=defaults.num_workers,
                    help=f"DataLoader worker processes (default: {defaults.num_workers})")
     g.add_argument("--val-every", type=int, default=defaults.val_every,
-                   help=f"validate (on the --val-fraction part) every N epochs (default: {defaults.val_every})")
+                   help=f"validate (on the --val-fraction part or --val-dataset) every N epochs (default: {defaults.val_every})")
     g.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every,
                    help="write the Lightning resume checkpoint every N steps "
                    f"(default: {defaults.checkpoint_every}; also at the end and on interruption)")
@@ -188,7 +193,9 @@ def config_from_args(args: argparse.Namespace, fold: int, out: str) -> TrainConf
         fold=fold,
         folds=args.folds,
         split_seed=args.split_seed,
-        val_fraction=args.val_fraction,
+        val_fraction=(args.val_fraction if args.val_fraction is not None
+                      else 0.0 if args.val_dataset else TrainConfig.val_fraction),
+        val_dataset=args.val_dataset,
         object_ids=args.object_ids,
         skip_ungraspable=args.skip_ungraspable,
         positive=args.positive,

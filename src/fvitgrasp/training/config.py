@@ -54,6 +54,9 @@ class TrainConfig:
     # share of the training folds held out for validation (model selection: best.safetensors);
     # the test fold is never seen during training, not even for selection. 0: no validation.
     val_fraction: float = 0.1
+    # validate on every scene of this folder instead (scenes of seeds that neither this run nor
+    # the weights it starts from trained on); val_fraction must then be 0
+    val_dataset: str | None = None
     object_ids: str | None = None  # Cornell object-id table for object-wise splits
     # leave out the scenes a synthetic dataset's manifest marks ``graspable: false`` (their
     # labels are the geometric search's best guesses on an object no two-finger grasp holds)
@@ -128,6 +131,9 @@ class TrainConfig:
             (not (self.init and self.pretrained),
              "give init (a whole fvitgrasp model) or pretrained (an ImageNet backbone), not both"),
             (self.crop_size > 0, f"crop_size must be positive, found {self.crop_size}"),
+            (not (self.val_dataset and self.val_fraction > 0),
+             f"val_dataset {self.val_dataset!r} and val_fraction {self.val_fraction}: validate on a "
+             "folder or on a part of the training folds, not both (val_fraction 0 with val_dataset)"),
             (self.weight_by_positives >= 0,
              f"weight_by_positives must be >= 0, found {self.weight_by_positives}"),
             (self.batch_size > 0, f"batch_size must be positive, found {self.batch_size}"),

@@ -154,6 +154,36 @@ def drop_ungraspable(dataset, indices):
     return np.asarray(keep, dtype=np.int64)
 
 
+def validation_scenes(cornell, train_idx, config: TrainConfig):
+    """``(validation dataset, fit_idx, val_idx)``: every scene of ``config.val_dataset`` (less
+    the ungraspable ones with ``skip_ungraspable``) with all of ``train_idx`` to fit, or the
+    part :func:`~fvitgrasp.training.data.validation_split` carves out of ``train_idx``.
+
+    A folder of other seeds is the fair judge of a fine-tune: a part of the training folder
+    holds scenes the starting weights may have trained on, and peaks while the weights are
+    still near those (docs/drake-bin.md, "Scenes by a wall drawn more often")."""
+    import numpy as np
+
+    from fvitgrasp.data.cornell import CornellDataset
+    from fvitgrasp.training.data import validation_split
+
+    if not config.val_dataset:
+        fit_idx, val_idx = validation_split(cornell, train_idx, config.split, config.val_fraction,
+                                            config.split_seed)
+        return cornell, fit_idx, val_idx
+    folder = Path(config.val_dataset)
+    if not folder.is_dir():
+        raise ValueError(f"--val-dataset {folder}: no such folder")
+    if folder.resolve() == Path(cornell.root).resolve():
+        raise ValueError(f"--val-dataset {folder} is the training folder; give a folder of other "
+                         "scenes, or --val-fraction to carve a part out of this one")
+    val_cornell = CornellDataset(folder)
+    val_idx = np.arange(len(val_cornell), dtype=np.int64)
+    if config.skip_ungraspable:
+        val_idx = drop_ungraspable(val_cornell, val_idx)
+    return val_cornell, np.asarray(train_idx, dtype=np.int64), val_idx
+
+
 def _image_size(path) -> tuple[int, int]:
     from PIL import Image
 
@@ -274,7 +304,7 @@ def check_checkpoint_fits(module, path: Path) -> None:
 
 
 # settings a resumed run must share with the run it continues (they decide its data and model)
-RESUME_FIXED = ("dataset", "split", "fold", "folds", "split_seed", "val_fraction", "object_ids",
+RESUME_FIXED = ("dataset", "split", "fold", "folds", "split_seed", "val_fraction", "val_dataset", "object_ids",
                 "skip_ungraspable", "model", "head", "img_size", "crop_size", "crop_centre", "positive",
                 "weight_by_positives")
 
@@ -327,7 +357,6 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         InputGeometry,
         make_loader,
         split_indices,
-        validation_split,
     )
     from fvitgrasp.training.export import (
         ExceptionCheckpoint,
@@ -361,10 +390,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
         if config.skip_ungraspable:
             train_idx = drop_ungraspable(cornell, train_idx)
         # The test fold is never seen here: validation (and so best.safetensors) uses a part
-        # carved out of the training folds.
-        fit_idx, val_idx = validation_split(
-            cornell, train_idx, config.split, config.val_fraction, config.split_seed
-        )
+        # carved out of the training folds, or another folder.
+        val_cornell, fit_idx, val_idx = validation_scenes(cornell, train_idx, config)
         geometry = InputGeometry(config.img_size, config.crop_size, config.crop_centre)
         train_set = GraspTrainingSet(
             cornell, fit_idx, geometry, config.head, config.augment, config.positive, cache_images
@@ -374,7 +401,7 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
                                    weights=train_set.draw_weights(config.weight_by_positives))
         val_loader = None
         if len(val_idx):
-            val_set = GraspEvaluationSet(cornell, val_idx, geometry, cache_images,
+            val_set = GraspEvaluationSet(val_cornell, val_idx, geometry, cache_images,
                                          centre_offset_px=config.augment.max_translation_px
                                          if config.augment.enabled else 0.0)
             val_loader = make_loader(val_set, config.batch_size, train=False,
@@ -414,7 +441,8 @@ def train(config: TrainConfig, callbacks: Sequence[Any] = (), cache_images: bool
                 "dataset_size": len(cornell),
                 "test_scene_ids": [cornell[int(i)].scene_id for i in test_idx],
                 "val_fraction": config.val_fraction,
-                "val_scene_ids": [cornell[int(i)].scene_id for i in val_idx],
+                "val_dataset": str(Path(config.val_dataset).resolve()) if config.val_dataset else None,
+                "val_scene_ids": [val_cornell[int(i)].scene_id for i in val_idx],
             },
             # what best.safetensors was chosen on: never the test fold
             "selection": "validation" if len(val_idx) else "last",
