@@ -23,8 +23,9 @@ result = {k: report[k] for k in ("accuracy", "centre_on_object", "n_images", "pe
 # the zoom stage as the hybrid runs it on this CPU: about the object's centre, ONNX Runtime
 # fp32 against int8 linears
 import numpy as np
-from PIL import Image
 from fvitgrasp.data.cornell import CornellDataset
+from fvitgrasp.data.images import read_mask
+from fvitgrasp.evaluation.evaluate import object_mask_path
 from fvitgrasp.geometry.metric import grasp_success
 fp32 = GraspDetector.from_pretrained("drake-bin").zoom_stage
 fp32.accelerate("onnxruntime")
@@ -32,8 +33,8 @@ int8 = GraspDetector.from_pretrained("drake-bin").zoom_stage
 int8.accelerate("onnxruntime-int8")
 moves, turns, flips = [], [], 0
 for scene in CornellDataset(out):
-    rgb = np.array(Image.open(f"{out}/{scene.scene_id}r.png").convert("RGB"))
-    v, u = np.nonzero(np.array(Image.open(f"{out}/{scene.scene_id}mask.png")) > 0)
+    rgb = scene.load_rgb()
+    v, u = np.nonzero(read_mask(object_mask_path(scene)))
     centre = (float(u.mean()), float(v.mean()))
     a, b = fp32.predict(rgb, centre=centre), int8.predict(rgb, centre=centre)
     moves.append(float(np.hypot(*(a.array[0, :2] - b.array[0, :2]))))

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
 from fvitgrasp.data.augment import apply_affine, random_affine, warp_image
 from fvitgrasp.data.cornell import CornellDataset
@@ -340,8 +340,6 @@ def make_loader(
 
     ``weights`` (training only): draw ``len(dataset)`` scenes per epoch with replacement, each
     with probability proportional to its weight, instead of a shuffled pass."""
-    from torch.utils.data import WeightedRandomSampler
-
     generator = torch.Generator()
     generator.manual_seed(seed)
     sampler = None
