@@ -290,6 +290,10 @@ def _obstacles_within_reach(obstacles_W: np.ndarray, p_WG: np.ndarray, reach: fl
     return obstacles_W[near]
 
 
+_OTHER_AXES = np.array([[1, 2], [0, 2], [0, 1]])  # row k: the two axes other than k
+_CYCLIC = np.array([[1, 2], [2, 0], [0, 1]])      # row i: (i + 1, i + 2) mod 3
+
+
 def _boxes_overlap_obstacles(
     boxes_G: np.ndarray, R_WG: np.ndarray, p_WG: np.ndarray, obstacles_W: np.ndarray
 ) -> np.ndarray:
@@ -314,15 +318,23 @@ def _boxes_overlap_obstacles(
     c, b, m = np.nonzero(unseparated)
     if len(c) == 0:
         return np.zeros(C, dtype=bool)
-    R = R_WG[c]                                     # (T, 3, 3)
-    axes = np.swapaxes(R, 1, 2)                     # rows are the G axes in W
-    eye = np.broadcast_to(np.eye(3), (len(c), 3, 3))
-    cross = np.cross(eye[:, :, None, :], axes[:, None, :, :]).reshape(len(c), 9, 3)
-    L = np.concatenate([axes, cross], axis=1)       # (T, 12, 3): the axes not tested yet
-    r_box = np.einsum("tak,tk->ta", np.abs(np.einsum("tai,tik->tak", L, R)), h_b[b])
-    r_obs = np.einsum("tai,ti->ta", np.abs(L), h_o[m])
-    proj = np.abs(np.einsum("tai,ti->ta", L, d[c, b, m]))
-    overlapping = ~np.any(proj > r_box + r_obs + 1e-9, axis=1)
+    # The twelve other axes are the box's own (its G axes g_j, the columns of R) and the
+    # cross products e_i x g_j with the world axes. Their radii and projections follow from
+    # R's entries alone (R orthonormal, right-handed): g_j . g_k = delta_jk, and
+    # (e_i x g_j) . g_k, (e_i x g_j) . e_m and (e_i x g_j) . d are entries of R or of
+    # g_j x d, so nothing is multiplied out per axis.
+    R = R_WG[c]                                     # (T, 3, 3), R[t, i, j] = e_i . g_j
+    absR = np.abs(R)
+    hb, ho, dt = h_b[b], h_o[m], d[c, b, m]         # (T, 3) each
+    face_sep = (np.abs(np.einsum("tij,ti->tj", R, dt))
+                > hb + np.einsum("tij,ti->tj", absR, ho) + 1e-9).any(axis=1)
+    o1, o2 = _OTHER_AXES[:, 0], _OTHER_AXES[:, 1]  # the two axes other than each axis
+    r_box = hb[:, None, o1] * absR[:, :, o2] + hb[:, None, o2] * absR[:, :, o1]  # (T, i, j)
+    r_obs = ho[:, o1, None] * absR[:, o2, :] + ho[:, o2, None] * absR[:, o1, :]
+    nxt, prv = _CYCLIC[:, 0], _CYCLIC[:, 1]
+    proj = np.abs(R[:, nxt, :] * dt[:, prv, None] - R[:, prv, :] * dt[:, nxt, None])  # |(g_j x d)_i|
+    cross_sep = (proj > r_box + r_obs + 1e-9).any(axis=(1, 2))
+    overlapping = ~(face_sep | cross_sep)
     hit = np.zeros(C, dtype=bool)
     hit[c[overlapping]] = True
     return hit
