@@ -170,3 +170,58 @@ def test_column_polygon_holds_the_column_under_a_region():
     assert not points_in_image_polygon(side, square, INTR, X_WC).any()
     with pytest.raises(ValueError, match="depth_C must be > 0"):
         column_polygon(square, 0.0, INTR, X_WC, 0.0, 0.3)
+
+
+def _shapely_inside(poly, x, y):
+    import shapely
+
+    shape = shapely.Polygon(poly)
+    return shapely.intersects_xy(shape, x, y)
+
+
+def test_convex_polygons_agree_with_shapely_both_ways_round():
+    """The edge-by-edge test of a convex polygon gives shapely's answer, boundary included,
+    for rotated rectangles (as a grown grasp rectangle is) and hulls of random points, in
+    either corner order."""
+    import shapely
+
+    from fvitgrasp.geometry.camera import convex_orientation, points_in_polygon
+
+    rng = np.random.default_rng(3)
+    v, u = np.mgrid[0:120, 0:160]
+    x, y = u.ravel().astype(float), v.ravel().astype(float)
+    polygons = []
+    for _ in range(20):
+        c, half, th = rng.uniform([40, 30], [120, 90]), rng.uniform(5, 40, size=2), rng.uniform(0, np.pi)
+        d1, d2 = half[0] * np.array([np.cos(th), np.sin(th)]), half[1] * np.array([-np.sin(th), np.cos(th)])
+        polygons.append(np.array([c - d1 - d2, c + d1 - d2, c + d1 + d2, c - d1 + d2]))
+        hull = shapely.convex_hull(shapely.MultiPoint(rng.uniform([0, 0], [160, 120], size=(9, 2))))
+        polygons.append(np.asarray(hull.exterior.coords)[:-1])
+    polygons.append(np.array([[10.0, 10.0], [50.0, 10.0], [50.0, 40.0], [10.0, 40.0]]))  # pixels on its edges
+    n_edge = 0
+    for poly in polygons:
+        for p in (poly, poly[::-1]):
+            assert convex_orientation(p) != 0
+            fast, ref = points_in_polygon(p, x, y), _shapely_inside(p, x, y)
+            np.testing.assert_array_equal(fast, ref)
+        n_edge += int(ref.sum())
+    assert convex_orientation(polygons[0]) == -convex_orientation(polygons[0][::-1])
+    assert n_edge > 0
+
+
+def test_non_convex_polygons_go_to_the_general_test():
+    """An L shape, a pentagram (its turns all one way, but twice round) and a bow tie are
+    not convex: they are tested by shapely, and give its answer."""
+    from fvitgrasp.geometry.camera import convex_orientation, points_in_polygon
+
+    ell = np.array([[0, 0], [40, 0], [40, 10], [10, 10], [10, 40], [0, 40]], dtype=float)
+    star = np.array([[50 + 40 * np.cos(a), 50 + 40 * np.sin(a)] for a in np.deg2rad(90 + 144 * np.arange(5))])
+    bow = np.array([[0, 0], [40, 40], [40, 0], [0, 40]], dtype=float)
+    v, u = np.mgrid[0:100, 0:100]
+    x, y = u.ravel() + 0.5, v.ravel() + 0.5
+    for poly in (ell, star, bow):
+        assert convex_orientation(poly) == 0
+        np.testing.assert_array_equal(points_in_polygon(poly, x, y), _shapely_inside(poly, x, y))
+    assert not points_in_polygon(ell, np.array([25.0]), np.array([25.0]))[0]  # the L's notch
+    assert points_in_polygon(ell, np.array([5.0]), np.array([25.0]))[0]
+    assert convex_orientation(np.array([[0, 0], [1, 1], [2, 2]], dtype=float)) == 0  # no area

@@ -309,11 +309,11 @@ def _boxes_overlap_obstacles(
         return np.zeros(C, dtype=bool)
     h_b = (boxes_G[:, 1] - boxes_G[:, 0]) / 2  # (B, 3)
     c_bG = (boxes_G[:, 1] + boxes_G[:, 0]) / 2
-    c_bW = p_WG[:, None, :] + np.einsum("cij,bj->cbi", R_WG, c_bG)  # (C, B, 3)
+    c_bW = p_WG[:, None, :] + np.swapaxes(R_WG @ c_bG.T, 1, 2)  # (C, B, 3)
     h_o = (obstacles_W[:, 1] - obstacles_W[:, 0]) / 2  # (M, 3)
     c_o = (obstacles_W[:, 1] + obstacles_W[:, 0]) / 2
     d = c_o[None, None, :, :] - c_bW[:, :, None, :]  # (C, B, M, 3)
-    extent_W = np.einsum("cij,bj->cbi", np.abs(R_WG), h_b)  # (C, B, 3): the placed box's half extents in W
+    extent_W = np.swapaxes(np.abs(R_WG) @ h_b.T, 1, 2)  # (C, B, 3): the placed box's half extents in W
     unseparated = np.all(np.abs(d) <= extent_W[:, :, None, :] + h_o + 1e-9, axis=-1)  # (C, B, M)
     c, b, m = np.nonzero(unseparated)
     if len(c) == 0:

@@ -31,6 +31,7 @@ __all__ = [
     "invert_pose",
     "points_in_image_polygon",
     "points_in_polygon",
+    "convex_orientation",
     "region_world_box",
     "column_polygon",
 ]
@@ -191,11 +192,49 @@ def invert_pose(X_AB: np.ndarray) -> np.ndarray:
 
 def points_in_polygon(polygon_xy: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Mask of the 2-D points ``(x, y)`` inside the simple polygon ``polygon_xy`` (M, 2);
-    points on the boundary count as inside. The polygon is prepared once (its edges
-    indexed), which pays off for the many points of an image region."""
-    shape = shapely.Polygon(np.asarray(polygon_xy, dtype=float))
-    shapely.prepare(shape)
-    return shapely.intersects_xy(shape, x, y)
+    points on the boundary count as inside.
+
+    A convex polygon (a grown grasp rectangle, the image of a world column) is tested edge
+    by edge, every point on the inner side of every edge: a few array operations, several
+    times faster than the general test. Any other polygon goes to shapely's, prepared once
+    (its edges indexed), which pays off for the many points of an image region."""
+    poly = np.asarray(polygon_xy, dtype=float)
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    sign = convex_orientation(poly)
+    if sign == 0:
+        shape = shapely.Polygon(poly)
+        shapely.prepare(shape)
+        return shapely.intersects_xy(shape, x, y)
+    a, e = poly, np.roll(poly, -1, axis=0) - poly  # edge k runs from a[k] along e[k]
+    inside = np.ones(np.broadcast(x, y).shape, dtype=bool)
+    for (ax, ay), (ex, ey) in zip(a, e):
+        inside &= sign * (ex * (y - ay) - ey * (x - ax)) >= 0
+    return inside
+
+
+def convex_orientation(polygon_xy: np.ndarray, eps: float = 1e-12) -> int:
+    """+1 for a convex polygon (M, 2) whose corners run counter-clockwise, -1 clockwise, 0
+    for any other (not convex, self-intersecting, fewer than 3 corners or no area).
+    Collinear corners are allowed."""
+    poly = np.asarray(polygon_xy, dtype=float)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.isfinite(poly).all():
+        return 0
+    e = np.roll(poly, -1, axis=0) - poly
+    e = e[np.hypot(e[:, 0], e[:, 1]) > eps]  # repeated corners
+    if len(e) < 3:
+        return 0
+    f = np.roll(e, -1, axis=0)
+    turn = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+    scale = eps * max(1.0, float(np.abs(poly).max()) ** 2)
+    if (turn >= -scale).all() and (turn > scale).any():
+        sign = 1
+    elif (turn <= scale).all() and (turn < -scale).any():
+        sign = -1
+    else:
+        return 0
+    # one turn of the same sign everywhere is not enough (a pentagram turns twice round)
+    winding = np.arctan2(turn, (e * f).sum(axis=1)).sum()
+    return sign if abs(abs(winding) - 2 * np.pi) < 1e-6 else 0
 
 
 def points_in_image_polygon(

@@ -18,6 +18,7 @@ Gripper dimensions come from one :class:`~fvitgrasp.geometry.gripper.GripperSpec
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,23 +99,33 @@ class GraspSearchResult:
 
 def bin_obstacle_boxes(spec: BinSpec, wall_thickness: float = 0.015) -> np.ndarray:
     """World boxes (5, 2, 3) ``[lo, hi]`` of the bin's floor and four walls (exact for bins
-    yawed by multiples of 90 degrees)."""
-    ix, iy, iz = np.asarray(spec.inner_size, dtype=float)
-    hx, hy, t = ix / 2, iy / 2, wall_thickness
-    top = spec.floor_height + iz
+    yawed by multiples of 90 degrees). Every search asks for them: they are computed once
+    per bin geometry (a read-only array)."""
+    return _bin_boxes(spec.X_WB().tobytes(), tuple(float(a) for a in spec.inner_size), float(spec.floor_height),
+                      float(wall_thickness))
+
+
+@functools.lru_cache(maxsize=32)
+def _bin_boxes(X_WB_bytes: bytes, inner_size: tuple, floor_height: float, t: float) -> np.ndarray:
+    ix, iy, iz = inner_size
+    hx, hy = ix / 2, iy / 2
+    top = floor_height + iz
     boxes_B = [
-        [[-hx - t, -hy - t, 0.0], [hx + t, hy + t, spec.floor_height]],  # floor
-        [[hx, -hy - t, 0.0], [hx + t, hy + t, top]],                    # +x wall
-        [[-hx - t, -hy - t, 0.0], [-hx, hy + t, top]],                  # -x wall
-        [[-hx - t, hy, 0.0], [hx + t, hy + t, top]],                    # +y wall
-        [[-hx - t, -hy - t, 0.0], [hx + t, -hy, top]],                  # -y wall
+        [[-hx - t, -hy - t, 0.0], [hx + t, hy + t, floor_height]],  # floor
+        [[hx, -hy - t, 0.0], [hx + t, hy + t, top]],                # +x wall
+        [[-hx - t, -hy - t, 0.0], [-hx, hy + t, top]],              # -x wall
+        [[-hx - t, hy, 0.0], [hx + t, hy + t, top]],                # +y wall
+        [[-hx - t, -hy - t, 0.0], [hx + t, -hy, top]],              # -y wall
     ]
+    X_WB = np.frombuffer(X_WB_bytes, dtype=float).reshape(4, 4)
     out = []
     for lo, hi in boxes_B:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        cw = transform_points(spec.X_WB(), corners)
+        cw = transform_points(X_WB, corners)
         out.append([cw.min(axis=0), cw.max(axis=0)])
-    return np.asarray(out)
+    boxes = np.asarray(out)
+    boxes.flags.writeable = False
+    return boxes
 
 
 class GripperCollisionChecker:
