@@ -173,9 +173,11 @@ def test_a_standing_box_is_lifted_clear_of_the_bin_by_the_hybrid(drake_models, m
 @pytest.mark.parametrize("narrow", [False, True])
 def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models, monkeypatch, narrow):
     """The hybrid region's candidates lie close together: when the first few fail to plan
-    (no arm pose beside a wall), the rest failed alike, each slowly. A proposal with a wider
-    search to fall back on has its first ``max_narrow_plan_attempts`` tried, others
-    ``max_plan_attempts``."""
+    (no arm pose beside a wall), the rest failed alike, each slowly. A proposal that asks for
+    ``plan_tries`` (the hybrid's region, ``HybridSettings.plan_tries``) has that many tried,
+    others ``max_plan_attempts``."""
+    from fvitgrasp.sim.hybrid import HybridSettings
+
     from fvitgrasp.geometry.antipodal import AntipodalGrasps
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeResult, EpisodeTools, _Episode
     from fvitgrasp.sim.grasping import GraspSearchResult
@@ -198,11 +200,13 @@ def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models,
                                                                   "seed_index", "roll", "depth")},
                              top_face=np.zeros(K, bool))
     found = GraspSearchResult(grasps, np.ones(K, bool), np.full(K, 0.01))
-    proposal = Proposal(found, np.zeros((5, 3)), np.zeros((5, 3)), widen=(lambda *a, **k: None) if narrow else None)
+    tries = HybridSettings().plan_tries
+    proposal = Proposal(found, np.zeros((5, 3)), np.zeros((5, 3)), widen=(lambda *a, **k: None) if narrow else None,
+                        plan_tries=tries if narrow else None)
     plan, reasons = ep.plan(proposal, "bin1", "bin2")
     assert plan is None and reasons == ["stub: no plan"] * len(tried)
-    assert len(tried) == (opts.max_narrow_plan_attempts if narrow else opts.max_plan_attempts)
-    assert opts.max_narrow_plan_attempts == 3 < opts.max_plan_attempts
+    assert len(tried) == (tries if narrow else opts.max_plan_attempts)
+    assert tries == 3 < opts.max_plan_attempts
 
 
 @pytest.mark.slow

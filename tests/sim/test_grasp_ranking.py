@@ -67,6 +67,22 @@ def test_bin_obstacles_enclose_the_interior():
     np.testing.assert_allclose(floor[1, :2] - floor[0, :2], [0.53 + 0.03, 0.39 + 0.03], atol=1e-9)
 
 
+
+def test_bin_obstacles_follow_a_moved_bin_and_cannot_be_written():
+    """The boxes are computed once per bin geometry: a bin moved (its spec edited in place)
+    gets boxes moved with it, and the shared array refuses writes."""
+    import copy
+
+    spec = copy.deepcopy(Scenario("004_sugar_box", 0).bins[0])
+    before = bin_obstacle_boxes(spec)
+    spec.pose.xyz = [spec.pose.xyz[0] + 0.1, spec.pose.xyz[1], spec.pose.xyz[2] - 0.02]
+    after = bin_obstacle_boxes(spec)
+    np.testing.assert_allclose(after - before, np.broadcast_to([0.1, 0.0, -0.02], before.shape), atol=1e-12)
+    spec.inner_size = [0.3, 0.53, 0.21]
+    assert not np.allclose(bin_obstacle_boxes(spec), after)
+    with pytest.raises(ValueError):
+        before[0, 0, 0] = 1.0
+
 def _box_standing_in_bin1():
     """(scenario, bin1, cloud, normals, checker): a 5 x 9 x 8 cm box's seen faces standing in
     the middle of bin1, outward normals, and a Drake gripper checker for the scenario."""

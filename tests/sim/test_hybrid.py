@@ -283,6 +283,38 @@ def test_hybrid_searches_only_the_predicted_region(view, whole_cloud, scenario, 
 
 
 @pytest.mark.sim
+def test_the_region_checks_stop_at_what_the_planner_will_try(view, whole_cloud, scenario, checker, monkeypatch):
+    """One stopping rule for both methods, read per proposal: checks best first until as many
+    passed as the planner tries. The region's planner tries ``plan_tries`` before it widens,
+    so its checks stop there, with the same best candidates as a search checking to 8."""
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+
+    u, v = centre_pixel(view, whole_cloud)
+    predictor = FixedPredictor([u, v, 0.0, 60, 60])
+    calls = []
+    clearance = checker.clearance
+    monkeypatch.setattr(checker, "clearance", lambda X, **kw: (calls.append(len(X)), clearance(X, **kw))[1])
+    found = {}
+    for tries in (3, 8):
+        calls.clear()
+        proposer = HybridProposer(predictor, HybridSettings(min_points=5, plan_tries=tries))
+        assert proposer.region_search().max_feasible == tries == proposer.region_search().planner_tries
+        proposal = proposer.propose(view, scenario, np.random.default_rng(0), checker)
+        assert proposal.fallback == "" and proposal.plan_tries == tries
+        found[tries] = (proposal.found, sum(calls))
+    (few, n_few), (more, n_more) = found[3], found[8]
+    assert 3 <= few.feasible.sum() < more.feasible.sum()
+    assert n_few < n_more  # fewer candidates checked by Drake
+    assert np.isnan(few.clearance).sum() > np.isnan(more.clearance).sum()
+    np.testing.assert_array_equal(few.grasps.X_WG[:3], more.grasps.X_WG[:3])
+    # a given search keeps its own settings, less what the planner will not try
+    given = HybridProposer(predictor, search=GraspSearchSettings(n_seeds=40)).region_search()
+    assert given.n_seeds == 40 and given.max_feasible == 3
+    with pytest.raises(ValueError, match="plan_tries"):
+        HybridSettings(plan_tries=0)
+
+
+@pytest.mark.sim
 def test_the_region_is_at_least_as_wide_as_the_open_gripper(view, whole_cloud):
     from fvitgrasp.sim.proposers import gripper_width_px
 

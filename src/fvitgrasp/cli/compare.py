@@ -141,8 +141,9 @@ def handle(args: argparse.Namespace) -> int:
 
 STOPPING_RULE = ("both methods: antipodal seeds at one density on the searched cloud (0.12 per point, 30 to "
                  "120, and a fifth as many on upward faces), the best 100 candidates ranked "
-                 "and checked against the bins best first until 8 pass, the planner tries those best first "
-                 "and stops at the first that plans (the hybrid's region: after 3, then the whole bin; when "
+                 "and checked against the bins best first until as many pass as the planner will try "
+                 "(8; the hybrid's region 3, after which it widens to the whole bin), the planner tries "
+                 "those best first and stops at the first that plans (when "
                  "none plans, the whole bin again for straight-down approaches only, 120 seeds); "
                  "renderer warmed and the station's first 0.2 s "
                  "simulated before the clock starts")

@@ -139,11 +139,9 @@ class EpisodeOptions:
     meshcat_html: bool = False
     warmup_time: float = 0.2
     warm_renderer: bool = True
-    max_plan_attempts: int = 8           # grasp candidates tried by the planner per pick
-    max_narrow_plan_attempts: int = 3    # ... of a proposal with a wider one to fall back on (the
-                                         # hybrid's region): its candidates lie close together, and
-                                         # when the first fail to plan (no arm pose beside a wall) the
-                                         # rest fail alike (8 such plans took 1.1 s, drop seed 5107)
+    max_plan_attempts: int = 8           # grasp candidates tried by the planner per pick (a proposal
+                                         # may ask for fewer, ``Proposal.plan_tries``: the hybrid's
+                                         # region, which has the whole bin to fall back on)
     max_pick_attempts: int = 3           # picks tried while the object is still in the source bin
     min_object_points: int = 30          # of the look's sparse points (every 2nd pixel)
     resting_speed: float = 0.05          # m/s: below this the object counts as resting (a can
@@ -292,7 +290,7 @@ class _Episode:
         order = [r for r in found.order if not repeats_a_failure(found.grasps.X_WG[r], self.failed_X_WG)] \
             or list(found.order)
         bent = []
-        tries = self.opts.max_plan_attempts if proposal.widen is None else self.opts.max_narrow_plan_attempts
+        tries = min(self.opts.max_plan_attempts, proposal.plan_tries or self.opts.max_plan_attempts)
         for turn, ranks in ((False, order[:tries]), (True, bent)):
             for rank in ranks:
                 X_WG = found.grasps.X_WG[rank]

@@ -59,7 +59,11 @@ class HybridSettings:
     predictor with a zoom stage (``predictor.zooms``) crops about the object's visible
     centre in the image (the look's sparse points, projected) instead of running its first
     stage to find it: depth has already said where the object is, so the detector's time
-    goes to where and how to grasp it (about half the inference)."""
+    goes to where and how to grasp it (about half the inference). ``plan_tries``: how many
+    of the region's candidates the planner tries before it widens to the whole bin (they lie
+    close together, and when the first fail to plan, no arm pose beside a wall, the rest
+    failed alike: 8 such plans took 1.1 s, drop seed 5107); the region's checks stop once
+    that many passed."""
 
     margin_px: float = 12.0
     min_w_px: float = 20.0
@@ -69,6 +73,11 @@ class HybridSettings:
     column: bool = True
     context_voxel: float = 0.008
     zoom_on_object: bool = True
+    plan_tries: int = 3
+
+    def __post_init__(self) -> None:
+        if int(self.plan_tries) < 1:
+            raise ValueError(f"HybridSettings.plan_tries must be >= 1, found {self.plan_tries!r}")
 
 
 def as_rects(pred) -> GraspRects:

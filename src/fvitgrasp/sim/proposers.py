@@ -61,6 +61,10 @@ class Proposal:
     # Proposal`` (``reason`` is recorded as its fallback), also used for re-picks; None
     # when there is nothing wider.
     widen: Callable | None = field(default=None, repr=False)
+    # How many of the candidates the planner tries before it gives up on this proposal (or
+    # widens it); None: the episode's ``max_plan_attempts``. The search checked no more
+    # than that many: checks beyond what the planner will try are wasted.
+    plan_tries: int | None = None
 
     @property
     def t_method_s(self) -> float:
@@ -184,7 +188,9 @@ class GeometricProposer:
 class HybridProposer:
     """Detector region first, then the antipodal search on that region's cloud only.
 
-    ``search`` are the search settings inside the region (default: the geometric search's);
+    ``search`` are the search settings inside the region (default: the geometric search's),
+    with the checks stopping once ``settings.plan_tries`` candidates passed: the planner
+    tries no more of them before it widens to the whole bin (see :meth:`region_search`);
     the whole-bin fallback uses the defaults.
     """
 
@@ -210,6 +216,20 @@ class HybridProposer:
         pts = view.object_points_W
         axis = narrow_axis(pts) if pts is not None and len(pts) >= 3 else None
         return axis if axis is not None else rect_closing_axis_W(rect, view, u, v)
+
+    def region_search(self):
+        """The region's search settings: ``search`` (default: the geometric search's) with
+        the same stopping rule read for this proposal, checks best first until as many
+        passed as the planner will try (``settings.plan_tries``, where the whole bin's
+        search checks until its planner's 8)."""
+        import dataclasses
+
+        from fvitgrasp.sim.grasping import GraspSearchSettings
+
+        base = self.search or GraspSearchSettings()
+        tries = int(self.settings.plan_tries)
+        wanted = tries if base.max_feasible is None else min(int(base.max_feasible), tries)
+        return dataclasses.replace(base, max_feasible=wanted, planner_tries=min(base.planner_tries, tries))
 
     def context(self, view: BinView) -> np.ndarray | None:
         """The look's sparse points of the whole object, thinned to ``settings.context_voxel``:
@@ -257,13 +277,14 @@ class HybridProposer:
         elif len(p_W) < self.settings.min_points:
             reason = f"the detected region holds {len(p_W)} cloud points (< {self.settings.min_points})"
         else:
-            found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.search,
+            found = search_grasps(p_W, n_W, scenario, view.bin_name, rng, checker, settings=self.region_search(),
                                   closing_axis_W=self.closing_axis(view, info["rect"], u, v),
                                   object_centre_W=_centre(view.object_points_W),
                                   context_W=self.context(view))
             t2 = time.perf_counter()
             proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
-                                widen=functools.partial(self._widen, info=info))
+                                widen=functools.partial(self._widen, info=info),
+                                plan_tries=int(self.settings.plan_tries))
             if not found.feasible.any():
                 reason = "no feasible grasp in the detected region"
         if not reason:
