@@ -16,7 +16,7 @@ def _rec(method, obj, seed, success=True, ungraspable=False, t=0.5, tm=0.2):
     return {"object": obj, "seed": seed, "method": method, "success": success, "ungraspable": ungraspable,
             "reason": "" if success else ("ungraspable: wide" if ungraspable else "object ended in bin1"),
             "t_render_s": 0.04, "t_cloud_s": 0.03, "t_perception_s": 0.08, "t_detector_s": 0.0 if method == "geometric" else 0.02,
-            "t_grasp_search_s": tm, "t_method_s": tm + 0.03, "t_planning_s": 0.05, "t_start_to_plan_s": t,
+            "t_grasp_search_s": tm, "t_method_s": tm + 0.03, "t_method_to_plan_s": tm + 0.02, "t_planning_s": 0.05, "t_start_to_plan_s": t,
             "t_first_render_s": 0.5, "t_wall_s": 5.0, "sim_time_s": 10.0, "t_execution_wall_s": 3.0,
             "n_points_processed": 307200 if method == "geometric" else 3000, "n_cloud_points": 900,
             "n_grasp_candidates": 100, "n_feasible_grasps": 90, "n_region_fallbacks": 0}
@@ -33,10 +33,13 @@ def test_report_pairs_the_same_scenes_and_counts_graspable_ones():
     assert report["ratios"]["n_pairs"] == 2  # the ungraspable scene is left out of the ratios
     assert report["ratios"]["t_start_to_plan_s"] == pytest.approx((0.6 + 0.8) / (0.3 + 0.4))
     assert report["ratios"]["t_method_s"] == pytest.approx((0.33 + 0.53) / (0.13 + 0.18))
+    assert report["ratios"]["t_method_to_plan_s"] == pytest.approx((0.32 + 0.52) / (0.12 + 0.17))
     table = markdown_table(report)
     assert "| success, graspable episodes | 1.000 (2/2) | 0.500 (1/2) |" in table
     assert "| picks that turned > 20 deg in the pads at the lift (true poses) | 0 | 0 |" in table
     assert "| start to plan (s) | 0.500 | 0.267 | 2.00x |" in table
+    assert "| cloud + detector + search, inside start to plan (s) | 0.353 | 0.170 | 2.90x |" in table
+    assert "| cloud + detector + search, every pick (s) | 0.363 | 0.180 | 2.77x |" in table
     # the "under 1 s" is per episode: the longest, the hybrid's detector counted in
     assert "| detector + grasp search + planning, the longest episode (s) | 0.550 | 0.270 |  |" in table
     assert "Stopping rule" in table

@@ -291,3 +291,40 @@ def test_turn_angles_and_turned_picks():
     Y[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # a quarter turn about x
     assert rotation_angle_deg(X, Y) == pytest.approx(90.0) and rotation_angle_deg(Y, Y) == pytest.approx(0.0, abs=1e-6)
     assert turned_picks([0.3, TURNED_DEG + 0.1, None, 95.0, TURNED_DEG]) == 2
+
+
+def test_the_method_part_inside_start_to_plan_stops_with_its_clock():
+    """``t_method_to_plan_s`` is the method's time of the proposals made before the first
+    completed plan, the part of start-to-plan the method changes; a re-pick's proposal after
+    it counts into ``t_method_s`` (every pick) only, and the clock stops once."""
+    import time
+
+    from fvitgrasp.sim.episode import EpisodeResult
+    from fvitgrasp.sim.grasping import GraspSearchResult
+    from fvitgrasp.sim.proposers import Proposal
+
+    def proposal(t):
+        found = GraspSearchResult(AntipodalGrasps_empty(), np.zeros(0, bool), np.zeros(0))
+        return Proposal(found, np.zeros((0, 3)), np.zeros((0, 3)), t_cloud_s=t, t_detector_s=t, t_search_s=t)
+
+    rec = EpisodeResult("004_sugar_box", 0, "hybrid", False, "")
+    rec.add_proposal(proposal(0.01))  # the region
+    rec.add_proposal(proposal(0.02))  # its widening, before anything planned
+    t_start = time.perf_counter() - 0.5
+    rec.clock_first_plan(t_start)
+    first = rec.t_start_to_plan_s
+    rec.add_proposal(proposal(0.1))   # a re-pick after the grasp did not hold
+    rec.clock_first_plan(t_start - 10.0)
+    assert rec.t_method_to_plan_s == pytest.approx(0.09)
+    assert rec.t_method_s == pytest.approx(0.39)
+    assert rec.t_start_to_plan_s == first >= 0.5
+
+
+def AntipodalGrasps_empty():
+    from fvitgrasp.geometry.antipodal import AntipodalGrasps
+
+    z = np.zeros(0)
+    return AntipodalGrasps(X_WG=np.zeros((0, 4, 4)), **{f: z for f in ("score", "antipodality", "top_down", "offcentre",
+                                                                        "width", "n_contact", "seed_index", "roll",
+                                                                        "depth")},
+                           top_face=np.zeros(0, bool))

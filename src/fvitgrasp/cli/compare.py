@@ -165,13 +165,13 @@ def compare_report(selected: dict[str, list[dict]]) -> dict:
              if k in by_key["hybrid"] and not by_key["geometric"][k].get("ungraspable")
              and not by_key["hybrid"][k].get("ungraspable")]
     ratios = {"n_pairs": len(pairs)}
-    for key in ("t_start_to_plan_s", "t_method_s", "t_perception_s", "t_grasp_search_s", "t_planning_s",
-                "n_points_processed", "n_grasp_candidates"):
+    for key in ("t_start_to_plan_s", "t_method_to_plan_s", "t_method_s", "t_perception_s", "t_grasp_search_s",
+                "t_planning_s", "n_points_processed", "n_grasp_candidates"):
         g = np.array([a.get(key) or 0.0 for a, _ in pairs], dtype=float)
         h = np.array([b.get(key) or 0.0 for _, b in pairs], dtype=float)
         if len(pairs) and h.mean() > 0:
             ratios[key] = float(g.mean() / h.mean())
-        if key in ("t_start_to_plan_s", "t_method_s") and len(pairs) and np.median(h) > 0:
+        if key in ("t_start_to_plan_s", "t_method_to_plan_s", "t_method_s") and len(pairs) and np.median(h) > 0:
             ratios[f"{key}_median"] = float(np.median(g) / np.median(h))  # robust to a few slow plans
     report["ratios"] = ratios
     report["stopping_rule"] = STOPPING_RULE
@@ -221,7 +221,10 @@ def markdown_table(report: dict) -> str:
         ("success, graspable episodes", rate(g, "success_rate_graspable", "n_graspable"),
          rate(h, "success_rate_graspable", "n_graspable"), ""),
         ("start to plan (s)", _cell(g, "t_start_to_plan_s"), _cell(h, "t_start_to_plan_s"), ratio("t_start_to_plan_s")),
-        ("cloud + detector + search (s)", _cell(g, "t_method_s"), _cell(h, "t_method_s"), ratio("t_method_s")),
+        ("cloud + detector + search, inside start to plan (s)", _cell(g, "t_method_to_plan_s"),
+         _cell(h, "t_method_to_plan_s"), ratio("t_method_to_plan_s")),
+        ("cloud + detector + search, every pick (s)", _cell(g, "t_method_s"), _cell(h, "t_method_s"),
+         ratio("t_method_s")),
         ("perception: render + cloud (s)", _cell(g, "t_perception_s"), _cell(h, "t_perception_s"),
          ratio("t_perception_s")),
         ("detector inference (s)", _cell(g, "t_detector_s"), _cell(h, "t_detector_s"), ""),
@@ -247,7 +250,8 @@ def markdown_table(report: dict) -> str:
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     lines.append(f"\n{r['n_pairs']} scenes graspable for both methods (ratios over them"
                  + (f"; of the medians: start to plan {r['t_start_to_plan_s_median']:.2f}x, cloud + detector + "
-                    f"search {r['t_method_s_median']:.2f}x" if "t_start_to_plan_s_median" in r else "")
+                    f"search inside it {r['t_method_to_plan_s_median']:.2f}x, every pick {r['t_method_s_median']:.2f}x"
+                    if "t_method_to_plan_s_median" in r else "")
                  + f"). Stopping rule: {report['stopping_rule']}.")
     failed = report.get("failed_graspable") or []
     if failed:
@@ -292,7 +296,8 @@ def plot_compare(path: Path, report: dict, selected: dict[str, list[dict]]) -> N
     a.set_ylabel("success rate")
     a.legend(loc="lower right")
     a.set_title("success")
-    keys = ["t_start_to_plan_s", "t_method_s", "t_perception_s", "t_detector_s", "t_grasp_search_s", "t_planning_s"]
+    keys = ["t_start_to_plan_s", "t_method_to_plan_s", "t_method_s", "t_perception_s", "t_detector_s",
+            "t_grasp_search_s", "t_planning_s"]
     data, pos, colours = [], [], []
     for j, key in enumerate(keys):
         for k, m in enumerate(METHODS):
@@ -302,7 +307,9 @@ def plot_compare(path: Path, report: dict, selected: dict[str, list[dict]]) -> N
     parts = b.boxplot(data, positions=pos, widths=0.8, patch_artist=True, showfliers=False)
     for patch, c in zip(parts["boxes"], colours):
         patch.set_facecolor(c)
-    b.set_xticks([3 * j + 0.5 for j in range(len(keys))], [k[2:-2].replace("_", " ") for k in keys], rotation=15)
+    names = {"t_method_to_plan_s": "method, to plan", "t_method_s": "method, every pick"}
+    b.set_xticks([3 * j + 0.5 for j in range(len(keys))], [names.get(k, k[2:-2].replace("_", " ")) for k in keys],
+                 rotation=15)
     b.set_ylabel("wall time per episode (s)")
     b.set_title("blue: geometric, orange: hybrid (graspable episodes)")
     fig.tight_layout()

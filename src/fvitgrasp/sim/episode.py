@@ -52,7 +52,9 @@ class EpisodeResult:
     ``t_detector_s`` (the detector's inference; 0 for geometry), ``t_grasp_search_s``
     (antipodal sampling, scoring, Drake-side checks), ``t_method_s`` (cloud + detector +
     search: the part the method changes), ``t_planning_s``; ``t_start_to_plan_s`` from the
-    start of the station simulation to the first completed plan (the paper's measure);
+    start of the station simulation to the first completed plan (the paper's measure), and
+    ``t_method_to_plan_s`` the part of it the method changes (``t_method_s`` of the proposals
+    made before that plan: re-picks after a grasp that did not hold come later);
     ``t_first_render_s`` the cold first render of a fresh station, paid before the clock
     starts when the renderer is warmed up (``EpisodeOptions.warm_renderer``);
     ``t_station_warmup_s`` the wall time of the station's first ``warmup_time`` of simulated
@@ -73,6 +75,7 @@ class EpisodeResult:
     t_method_s: float = 0.0
     t_planning_s: float = 0.0
     t_start_to_plan_s: float = 0.0
+    t_method_to_plan_s: float = 0.0
     t_first_render_s: float = 0.0
     t_station_warmup_s: float = 0.0
     t_wall_s: float = 0.0
@@ -122,6 +125,13 @@ class EpisodeResult:
         if proposal.fallback:
             self.n_region_fallbacks += 1
         self.proposals.append({"fallback": proposal.fallback, **proposal.info})
+
+    def clock_first_plan(self, t_start: float) -> None:
+        """Stop the paper's clock (start to the first completed plan, or to the decision that
+        there is none) unless it has stopped already, and keep the method's part of it."""
+        if not self.t_start_to_plan_s:
+            self.t_start_to_plan_s = time.perf_counter() - t_start
+            self.t_method_to_plan_s = self.t_method_s
 
 
 @dataclass
@@ -342,10 +352,8 @@ class _Episode:
         return np.linalg.inv(self.plant.EvalBodyPoseInWorld(self.plant_ctx, wsg).GetAsMatrix4()) @ self.object_pose()
 
     def clock_first_plan(self, t_start: float) -> None:
-        """Stop the paper's clock (start to the first completed plan, or to the decision that
-        there is none) unless it has stopped already."""
-        if not self.rec.t_start_to_plan_s:
-            self.rec.t_start_to_plan_s = time.perf_counter() - t_start
+        """Stop the paper's clock (:meth:`EpisodeResult.clock_first_plan`)."""
+        self.rec.clock_first_plan(t_start)
 
     def tip(self, points, source: str, t_start: float, before_repick: bool = False) -> bool:
         """Tip the object away from a bin wall that leaves no room for a finger beside it
@@ -729,7 +737,7 @@ def _plot_cloud(path: Path, p_W: np.ndarray, X_WG, grasps) -> str:
 
 # ------------------------------------------------------------------------------ trials
 TIME_KEYS = ("t_render_s", "t_cloud_s", "t_perception_s", "t_detector_s", "t_grasp_search_s", "t_method_s",
-             "t_planning_s", "t_start_to_plan_s", "t_first_render_s", "t_station_warmup_s", "t_wall_s", "sim_time_s",
+             "t_planning_s", "t_start_to_plan_s", "t_method_to_plan_s", "t_first_render_s", "t_station_warmup_s", "t_wall_s", "sim_time_s",
              "t_execution_wall_s")
 COUNT_KEYS = ("n_points_processed", "n_cloud_points", "n_grasp_candidates", "n_feasible_grasps",
               "n_region_fallbacks")
