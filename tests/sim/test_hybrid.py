@@ -369,6 +369,37 @@ def test_empty_or_off_object_region_falls_back_to_the_whole_bin(view, whole_clou
 
 
 @pytest.mark.sim
+def test_the_whole_bin_after_the_region_draws_what_the_geometric_search_draws(view, whole_cloud, scenario, checker):
+    """Common random numbers: a region searched and found empty (here every approach is
+    refused as from below), or widened because none of its candidates planned, searches the
+    whole bin with the draws of the geometric method's search of the same view: the same
+    candidates, as a paired comparison wants. A re-pick's new view draws on from the episode's
+    generator."""
+    from fvitgrasp.sim.grasping import GraspSearchSettings
+
+    geometric = GeometricProposer().propose(view, scenario, np.random.default_rng(0), checker).found
+    u, v = centre_pixel(view, whole_cloud)
+    nothing = HybridProposer(FixedPredictor([u, v, 0.0, 40, 40]), HybridSettings(min_points=5),
+                             search=GraspSearchSettings(min_top_down=1.01))
+    rng = np.random.default_rng(0)
+    fallback = nothing.propose(view, scenario, rng, checker)
+    assert fallback.fallback == "no feasible grasp in the detected region"
+    np.testing.assert_array_equal(fallback.found.grasps.X_WG, geometric.grasps.X_WG)
+    np.testing.assert_array_equal(fallback.found.feasible, geometric.feasible)
+
+    rng = np.random.default_rng(0)
+    region = HybridProposer(FixedPredictor([u, v, 0.0, 40, 40]), HybridSettings(min_points=5)).propose(
+        view, scenario, rng, checker)
+    assert region.fallback == "" and region.found.feasible.any()
+    wider = region.widen(view, scenario, rng, checker)
+    np.testing.assert_array_equal(wider.found.grasps.X_WG, geometric.grasps.X_WG)
+    import dataclasses
+
+    later = region.widen(dataclasses.replace(view), scenario, np.random.default_rng(5), checker)  # another look
+    assert not np.array_equal(later.found.grasps.X_WG[:5], geometric.grasps.X_WG[:5])
+
+
+@pytest.mark.sim
 def test_the_straight_down_search_has_only_the_most_vertical_approaches(view, whole_cloud, scenario, checker):
     """What either method searches after none of its candidates planned: the whole bin, each
     side seed's roll 0 only (its approach the steepest one across its closing axis), and the

@@ -259,8 +259,15 @@ class HybridProposer:
         return corners, t_detector, info
 
     def propose(self, view: BinView, scenario, rng: np.random.Generator, checker) -> Proposal:
+        import copy
+
         from fvitgrasp.sim.grasping import search_grasps
 
+        # Common random numbers: should the whole bin be searched on this view (a fallback now,
+        # or a widening when no region candidate plans), it draws what the geometric method's
+        # search of the same view draws, so that a paired comparison differs only where the
+        # methods do (the region's search would otherwise have moved the generator on).
+        whole_rng = copy.deepcopy(rng)
         corners, t_detector, info = self.region(view)
         t0 = time.perf_counter()
         H, W = view.depth.shape[:2]
@@ -283,13 +290,13 @@ class HybridProposer:
                                   context_W=self.context(view))
             t2 = time.perf_counter()
             proposal = Proposal(found, p_W, n_W, t1 - t0, t_detector, t2 - t1, int(len(u)), info=info,
-                                widen=functools.partial(self._widen, info=info),
+                                widen=functools.partial(self._widen, info=info, same_view=(view, whole_rng)),
                                 plan_tries=int(self.settings.plan_tries))
             if not found.feasible.any():
                 reason = "no feasible grasp in the detected region"
         if not reason:
             return proposal
-        whole = _whole_bin(view, scenario, rng, checker, self.cloud, None)
+        whole = _whole_bin(view, scenario, whole_rng, checker, self.cloud, None)
         spent = proposal if proposal is not None else Proposal(None, p_W, n_W, t1 - t0, t_detector)
         whole.t_cloud_s += spent.t_cloud_s
         whole.t_search_s += spent.t_search_s
@@ -300,9 +307,13 @@ class HybridProposer:
         return whole
 
     def _widen(self, view: BinView, scenario, rng: np.random.Generator, checker, info: dict,
-               reason: str = "no candidate in the detected region plans") -> Proposal:
+               reason: str = "no candidate in the detected region plans", same_view=None) -> Proposal:
         """The whole bin, searched after the region's candidates all failed to plan (or for
-        a re-pick, see :func:`fvitgrasp.sim.episode.run_episode`)."""
+        a re-pick, see :func:`fvitgrasp.sim.episode.run_episode`). On the region's own view
+        (``same_view``: that view and the generator as it was before the region's search)
+        it draws as the geometric method's search of that view does."""
+        if same_view is not None and same_view[0] is view:
+            rng = same_view[1]
         whole = _whole_bin(view, scenario, rng, checker, self.cloud, None)
         whole.fallback = reason
         whole.info = dict(info)
