@@ -6,7 +6,10 @@ alternating from scene to scene so that machine load affects both alike. Both me
 the same stopping rule: the antipodal search draws seeds at one density on its cloud
 (0.12 per point, 30 to 120, a fifth as many again on upward faces: a detected region gets
 fewer than a whole bin), keeps the best 100 candidates, checks them against the bins best ranked first until
-8 pass, and the planner tries those best first, stopping at the first that plans. Each
+as many pass as the planner will try (8; 3 in the hybrid's region, after which it widens to
+the whole bin), and the planner tries those best first, stopping at the first that plans.
+The method's part (cloud + detector + search) is reported inside start to plan (the
+proposals before the first completed plan) and over every pick (re-picks included). Each
 episode warms its station before the clock starts (a station that runs many picks has a
 warm renderer and running controllers): the cold first frame (``t_first_render_s``) and
 the first 0.2 s of simulated time (``t_station_warmup_s``) are recorded apart.
