@@ -12,6 +12,17 @@ pytestmark = pytest.mark.sim
 OBJECT, SEED = "006_mustard_bottle", 3  # verified: picked from bin1, placed in bin2
 
 
+def _grasps(X_WG: np.ndarray):
+    """Candidates at the poses ``X_WG`` (K, 4, 4), every score and measure zero."""
+    from fvitgrasp.geometry.antipodal import AntipodalGrasps
+
+    K = len(X_WG)
+    return AntipodalGrasps(X_WG=X_WG, **{f: np.zeros(K) for f in ("score", "antipodality", "top_down", "offcentre",
+                                                                   "width", "n_contact", "seed_index", "roll",
+                                                                   "depth")},
+                           top_face=np.zeros(K, bool))
+
+
 @pytest.mark.slow
 def test_one_episode_moves_the_object_to_the_other_bin(drake_models, tmp_path):
     from fvitgrasp.cli.main import main
@@ -176,11 +187,9 @@ def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models,
     (no arm pose beside a wall), the rest failed alike, each slowly. A proposal that asks for
     ``plan_tries`` (the hybrid's region, ``HybridSettings.plan_tries``) has that many tried,
     others ``max_plan_attempts``."""
-    from fvitgrasp.sim.hybrid import HybridSettings
-
-    from fvitgrasp.geometry.antipodal import AntipodalGrasps
     from fvitgrasp.sim.episode import EpisodeOptions, EpisodeResult, EpisodeTools, _Episode
     from fvitgrasp.sim.grasping import GraspSearchResult
+    from fvitgrasp.sim.hybrid import HybridSettings
     from fvitgrasp.sim.planner import Plan
     from fvitgrasp.sim.proposers import Proposal
     from fvitgrasp.sim.scenario import Scenario
@@ -195,11 +204,7 @@ def test_a_narrow_proposal_tries_fewer_candidates_before_it_widens(drake_models,
     X = np.tile(np.eye(4), (K, 1, 1))
     X[:, 0, 3] = 0.5 + 0.001 * np.arange(K)
     X[:, 2, 3] = 0.1
-    grasps = AntipodalGrasps(X_WG=X, **{f: np.zeros(K) for f in ("score", "antipodality", "top_down",
-                                                                  "offcentre", "width", "n_contact",
-                                                                  "seed_index", "roll", "depth")},
-                             top_face=np.zeros(K, bool))
-    found = GraspSearchResult(grasps, np.ones(K, bool), np.full(K, 0.01))
+    found = GraspSearchResult(_grasps(X), np.ones(K, bool), np.full(K, 0.01))
     tries = HybridSettings().plan_tries
     proposal = Proposal(found, np.zeros((5, 3)), np.zeros((5, 3)), widen=(lambda *a, **k: None) if narrow else None,
                         plan_tries=tries if narrow else None)
@@ -304,7 +309,7 @@ def test_the_method_part_inside_start_to_plan_stops_with_its_clock():
     from fvitgrasp.sim.proposers import Proposal
 
     def proposal(t):
-        found = GraspSearchResult(AntipodalGrasps_empty(), np.zeros(0, bool), np.zeros(0))
+        found = GraspSearchResult(_grasps(np.zeros((0, 4, 4))), np.zeros(0, bool), np.zeros(0))
         return Proposal(found, np.zeros((0, 3)), np.zeros((0, 3)), t_cloud_s=t, t_detector_s=t, t_search_s=t)
 
     rec = EpisodeResult("004_sugar_box", 0, "hybrid", False, "")
@@ -319,12 +324,3 @@ def test_the_method_part_inside_start_to_plan_stops_with_its_clock():
     assert rec.t_method_s == pytest.approx(0.39)
     assert rec.t_start_to_plan_s == first >= 0.5
 
-
-def AntipodalGrasps_empty():
-    from fvitgrasp.geometry.antipodal import AntipodalGrasps
-
-    z = np.zeros(0)
-    return AntipodalGrasps(X_WG=np.zeros((0, 4, 4)), **{f: z for f in ("score", "antipodality", "top_down", "offcentre",
-                                                                        "width", "n_contact", "seed_index", "roll",
-                                                                        "depth")},
-                           top_face=np.zeros(0, bool))

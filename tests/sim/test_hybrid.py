@@ -375,6 +375,8 @@ def test_the_whole_bin_after_the_region_draws_what_the_geometric_search_draws(vi
     whole bin with the draws of the geometric method's search of the same view: the same
     candidates, as a paired comparison wants. A re-pick's new view draws on from the episode's
     generator."""
+    import dataclasses
+
     from fvitgrasp.sim.grasping import GraspSearchSettings
 
     geometric = GeometricProposer().propose(view, scenario, np.random.default_rng(0), checker).found
@@ -393,8 +395,6 @@ def test_the_whole_bin_after_the_region_draws_what_the_geometric_search_draws(vi
     assert region.fallback == "" and region.found.feasible.any()
     wider = region.widen(view, scenario, rng, checker)
     np.testing.assert_array_equal(wider.found.grasps.X_WG, geometric.grasps.X_WG)
-    import dataclasses
-
     later = region.widen(dataclasses.replace(view), scenario, np.random.default_rng(5), checker)  # another look
     assert not np.array_equal(later.found.grasps.X_WG[:5], geometric.grasps.X_WG[:5])
 

@@ -737,8 +737,8 @@ def _plot_cloud(path: Path, p_W: np.ndarray, X_WG, grasps) -> str:
 
 # ------------------------------------------------------------------------------ trials
 TIME_KEYS = ("t_render_s", "t_cloud_s", "t_perception_s", "t_detector_s", "t_grasp_search_s", "t_method_s",
-             "t_planning_s", "t_start_to_plan_s", "t_method_to_plan_s", "t_first_render_s", "t_station_warmup_s", "t_wall_s", "sim_time_s",
-             "t_execution_wall_s")
+             "t_planning_s", "t_start_to_plan_s", "t_method_to_plan_s", "t_first_render_s", "t_station_warmup_s",
+             "t_wall_s", "sim_time_s", "t_execution_wall_s")
 COUNT_KEYS = ("n_points_processed", "n_cloud_points", "n_grasp_candidates", "n_feasible_grasps",
               "n_region_fallbacks")
 
